@@ -1,0 +1,21 @@
+"""TD-M(PC)^2 and TD-MPC2 as Stable-Baselines3 algorithms. Importing this package registers the envs."""
+
+import envs as _envs  # noqa: F401  (registers the Gymnasium IDs)
+from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer, TrajectorySamples
+from sb3_tdmpc_pc2.planner import PlannerConfig
+from sb3_tdmpc_pc2.policy import TDMPCPolicy
+from sb3_tdmpc_pc2.world_model import MODEL_SIZES, WorldModel
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "MODEL_SIZES",
+    "PlannerConfig",
+    "PlannerReplayBuffer",
+    "TDMPC2",
+    "TDMPCPC2",
+    "TDMPCPolicy",
+    "TrajectorySamples",
+    "WorldModel",
+]

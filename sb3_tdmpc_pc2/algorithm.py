@@ -1,0 +1,550 @@
+"""``TDMPCPC2`` (TD-M(PC)^2) and ``TDMPC2`` as Stable-Baselines3 off-policy algorithms."""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import tempfile
+from collections import defaultdict
+from collections.abc import Iterable
+from copy import deepcopy
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer
+from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
+from sb3_tdmpc_pc2.math import episode_discount
+from sb3_tdmpc_pc2.planner import PlannerConfig
+from sb3_tdmpc_pc2.policy import TDMPCPolicy
+
+SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
+
+
+def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
+    """The file SB3 would write for ``path`` (it appends ``suffix`` when the name has none)."""
+    path = pathlib.Path(path)
+    return path if path.suffix else path.with_suffix(suffix)
+
+
+def _write_atomically(path: pathlib.Path, write: Any) -> None:
+    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it onto ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as file:
+            write(file)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+class TDMPCPC2(OffPolicyAlgorithm):
+    """TD-M(PC)^2: TD-MPC2 with a policy constraint (the planner's Gaussian as a prior for pi).
+
+    The environment is driven by MPPI planning in a learned latent world model; the world model is
+    trained with TD-MPC2's joint-embedding loss and pi with a Q-maximising objective plus a
+    log-likelihood term under the behaviour Gaussian stored in the replay buffer, weighted
+    ``prior_coef * action_dim / 61`` and active only while the Q scale ``S_q`` exceeds
+    ``scale_threshold``. Defaults are the paper's (Table 1 / the reference config).
+
+    Usage: ``TDMPCPC2("h1hand-run")`` (an env ID or object alone) or ``TDMPCPC2("TDMPCPolicy", env)``.
+
+    :param policy: ``"TDMPCPolicy"`` (alias ``"MlpPolicy"``) or the policy class; may also be the env
+    :param env: the environment (an env ID, a ``gym.Env`` or a ``VecEnv``)
+    :param learning_rate: Adam learning rate (or schedule) of world model and policy
+    :param buffer_size: replay buffer capacity in transitions
+    :param learning_starts: random seed steps before planning and learning; ``None``:
+        ``max(1000, 5 * episode_length)``
+    :param batch_size: sub-trajectories per update
+    :param tau: Polyak rate of the target Q ensemble
+    :param discount: discount factor; ``None``: from the env's time limit ``L``:
+        ``clip((L/5 - 1) / (L/5), 0.95, 0.995)``
+    :param train_freq: update every ``train_freq`` env steps
+    :param gradient_steps: updates per rollout; ``-1`` (default) one per collected transition (UTD 1)
+    :param pretrain_steps: updates of the burst at the first update; ``None``: ``learning_starts``
+    :param horizon: planning horizon ``H`` (sub-trajectories have ``H + 1`` steps)
+    :param iterations: MPPI iterations; ``None``: 6, or 8 when ``action_dim >= 20``
+    :param num_samples: MPPI samples per iteration
+    :param num_elites: elites per iteration
+    :param num_pi_trajs: samples proposed by the policy pi
+    :param temperature: MPPI temperature
+    :param min_std: lower bound of the planner std (also of the stored std in the prior)
+    :param max_std: initial/upper planner std
+    :param prior_coef: beta, the weight of the policy constraint (0 gives TD-MPC2)
+    :param scale_threshold: s, the prior is active only while ``S_q > s``
+    :param entropy_coef: alpha, entropy weight of the policy loss
+    :param rho: temporal weight ``rho^t`` of all losses
+    :param consistency_coef: weight of the latent consistency loss
+    :param reward_coef: weight of the reward loss
+    :param value_coef: weight of the value loss
+    :param enc_lr_scale: encoder learning rate relative to ``learning_rate``
+    :param grad_clip_norm: gradient-norm clip of both optimisers
+    :param num_bins: two-hot bins of reward and value
+    :param vmin: lowest bin (symlog space)
+    :param vmax: highest bin (symlog space)
+    :param model_size: world-model preset (1, 5, 19, 48, 317); sizes in ``policy_kwargs`` override it
+    :param episodic: ``True``: true terminations do not bootstrap; ``False``: bootstrap through them
+        (the reference code, for faithful reproductions)
+    :param replay_buffer_class: ``PlannerReplayBuffer`` or a subclass
+    :param replay_buffer_kwargs: extra keyword arguments of the replay buffer
+    :param policy_kwargs: architecture sizes (``latent_dim``, ``mlp_dim``, ``enc_dim``,
+        ``num_enc_layers``, ``num_q``, ``simnorm_dim``), ``use_planner``, ``log_prob_convention``...
+    :param stats_window_size: window of the rollout statistics
+    :param tensorboard_log: tensorboard log folder
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: random seed
+    :param device: torch device
+    :param _init_setup_model: build the networks at construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TDMPCPolicy": TDMPCPolicy, "MlpPolicy": TDMPCPolicy}
+    policy: TDMPCPolicy
+    replay_buffer: PlannerReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int | None = None,
+        batch_size: int = 256,
+        tau: float = 0.01,
+        discount: float | None = None,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = -1,
+        pretrain_steps: int | None = None,
+        horizon: int = 3,
+        iterations: int | None = None,
+        num_samples: int = 512,
+        num_elites: int = 64,
+        num_pi_trajs: int = 24,
+        temperature: float = 0.5,
+        min_std: float = 0.05,
+        max_std: float = 2.0,
+        prior_coef: float = 1.0,
+        scale_threshold: float = 2.0,
+        entropy_coef: float = 1e-4,
+        rho: float = 0.5,
+        consistency_coef: float = 20.0,
+        reward_coef: float = 0.1,
+        value_coef: float = 0.1,
+        enc_lr_scale: float = 0.3,
+        grad_clip_norm: float = 20.0,
+        num_bins: int = 101,
+        vmin: float = -10.0,
+        vmax: float = 10.0,
+        model_size: int = 5,
+        episodic: bool = True,
+        replay_buffer_class: type[PlannerReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if env is None and not (isinstance(policy, type) or policy in self.policy_aliases):
+            policy, env = "TDMPCPolicy", policy  # TDMPCPC2("h1hand-run") / TDMPCPC2(env)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=0 if learning_starts is None else learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=0.99 if discount is None else discount,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class or PlannerReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            support_multi_env=True,
+            sde_support=False,
+            supported_action_spaces=None,
+        )
+        self.discount, self.pretrain_steps = discount, pretrain_steps
+        self.horizon, self.iterations, self.num_samples, self.num_elites = horizon, iterations, num_samples, num_elites
+        self.num_pi_trajs, self.temperature, self.min_std, self.max_std = num_pi_trajs, temperature, min_std, max_std
+        self.prior_coef, self.scale_threshold, self.entropy_coef = prior_coef, scale_threshold, entropy_coef
+        self.rho, self.consistency_coef, self.reward_coef, self.value_coef = rho, consistency_coef, reward_coef, value_coef
+        self.enc_lr_scale, self.grad_clip_norm = enc_lr_scale, grad_clip_norm
+        self.num_bins, self.vmin, self.vmax, self.model_size = num_bins, vmin, vmax, model_size
+        self.episodic = episodic
+        self._validate_hyperparameters()
+        if self.env is not None:
+            self._check_spaces(self.observation_space, self.action_space)
+            if _init_setup_model:
+                episode_length = None
+                if discount is None or learning_starts is None:
+                    episode_length = self._episode_length(self.env, need=discount is None)
+                if discount is None:
+                    self.gamma = episode_discount(episode_length)  # type: ignore[arg-type]
+                if learning_starts is None:
+                    self.learning_starts = max(1000, 5 * episode_length) if episode_length else 1000
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ checks
+    def _validate_hyperparameters(self) -> None:
+        checks = [
+            (self.horizon >= 1, f"horizon must be >= 1, got {self.horizon}"),
+            (self.num_samples >= 1, f"num_samples must be >= 1, got {self.num_samples}"),
+            (
+                1 <= self.num_elites <= self.num_samples,
+                f"num_elites ({self.num_elites}) must be in [1, num_samples ({self.num_samples})]",
+            ),
+            (
+                0 <= self.num_pi_trajs < self.num_samples,
+                f"num_pi_trajs ({self.num_pi_trajs}) must be in [0, num_samples ({self.num_samples}))",
+            ),
+            (self.iterations is None or self.iterations >= 1, f"iterations must be >= 1, got {self.iterations}"),
+            (0 < self.min_std <= self.max_std, f"need 0 < min_std <= max_std, got {self.min_std}, {self.max_std}"),
+            (self.temperature > 0, f"temperature must be > 0, got {self.temperature}"),
+            (self.prior_coef >= 0, f"prior_coef must be >= 0, got {self.prior_coef}"),
+            (self.entropy_coef >= 0, f"entropy_coef must be >= 0, got {self.entropy_coef}"),
+            (0 < self.rho <= 1, f"rho must be in (0, 1], got {self.rho}"),
+            (0 < self.tau <= 1, f"tau must be in (0, 1], got {self.tau}"),
+            (self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}"),
+            (self.grad_clip_norm > 0, f"grad_clip_norm must be > 0, got {self.grad_clip_norm}"),
+            (self.num_bins >= 2, f"num_bins must be >= 2, got {self.num_bins}"),
+            (self.vmin < self.vmax, f"need vmin < vmax, got {self.vmin}, {self.vmax}"),
+            (self.buffer_size > self.horizon, f"buffer_size must exceed horizon, got {self.buffer_size}"),
+            (self.discount is None or 0 <= self.discount <= 1, f"discount must be in [0, 1], got {self.discount}"),
+            (self.pretrain_steps is None or self.pretrain_steps >= 0, "pretrain_steps must be >= 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"Invalid hyperparameter: {message}.")
+
+    @staticmethod
+    def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise TypeError(
+                f"TDMPCPC2 needs a continuous (Box) action space, got {action_space}. For discrete actions use "
+                "an algorithm such as DQN or PPO."
+            )
+        if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
+            raise ValueError(f"TDMPCPC2 needs a bounded action space, got {action_space}; rescale it to [-1, 1].")
+        if isinstance(observation_space, spaces.Dict):
+            raise TypeError(
+                "TDMPCPC2 takes flat vector observations, got a Dict observation space. Wrap the env in "
+                "gymnasium.wrappers.FlattenObservation."
+            )
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise TypeError(
+                f"TDMPCPC2 takes flat vector observations, got {observation_space} (images are not supported). "
+                "Use state observations, or wrap the env in gymnasium.wrappers.FlattenObservation."
+            )
+
+    @staticmethod
+    def _episode_length(env: VecEnv, need: bool) -> int | None:
+        """The time limit of the env, from its spec or TimeLimit wrapper."""
+        for attr in ("spec", "_max_episode_steps"):
+            try:
+                value = env.get_attr(attr, indices=0)[0]
+            except AttributeError:
+                continue
+            value = getattr(value, "max_episode_steps", value)
+            if isinstance(value, (int, np.integer)) and value > 0:
+                return int(value)
+        if need:
+            raise ValueError(
+                "Could not infer the episode length (no time limit in the env's spec) to set the discount. "
+                "Pass `discount=` explicitly (e.g. 0.99), or register the env with `max_episode_steps`."
+            )
+        return None
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        action_dim = int(np.prod(self.action_space.shape))
+        iterations = self.iterations if self.iterations is not None else 6 + 2 * (action_dim >= 20)
+        self.planner_config = PlannerConfig(
+            horizon=self.horizon,
+            iterations=iterations,
+            num_samples=self.num_samples,
+            num_elites=self.num_elites,
+            num_pi_trajs=self.num_pi_trajs,
+            temperature=self.temperature,
+            min_std=self.min_std,
+            max_std=self.max_std,
+            discount=self.gamma,
+        )
+        assert self.replay_buffer_class is not None
+        self.replay_buffer = self.replay_buffer_class(
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            n_envs=self.n_envs,
+            horizon=self.horizon,
+            episodic=self.episodic,
+            **self.replay_buffer_kwargs,
+        )
+        policy_kwargs = {"model_size": self.model_size, **self.policy_kwargs}
+        self.policy = self.policy_class(
+            self.observation_space,
+            self.action_space,
+            self.lr_schedule,
+            num_bins=self.num_bins,
+            vmin=self.vmin,
+            vmax=self.vmax,
+            enc_lr_scale=self.enc_lr_scale,
+            planner=self.planner_config,
+            **policy_kwargs,
+        ).to(self.device)
+        self._convert_train_freq()
+        self._pretrained = False
+        self._reset_rollout_state()
+
+    def _reset_rollout_state(self) -> None:
+        self._warm_start: th.Tensor | None = None
+        self._episode_starts_rollout = np.ones(self.n_envs, dtype=bool)
+        self._last_plan_mean: np.ndarray | None = None
+        self._last_plan_std: np.ndarray | None = None
+        self._plan_std_log: list[float] = []
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ):
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
+            self._reset_rollout_state()  # the env was reset: start fresh episodes
+        return result
+
+    # ------------------------------------------------------------------ collection
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if self.num_timesteps < learning_starts:
+            scaled = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
+            mean, std = scaled, np.full_like(scaled, RANDOM_ACTION_STD)
+        else:
+            obs = th.as_tensor(np.asarray(self._last_obs), device=self.device)
+            decision = self.policy.act(obs, self._warm_start, self._episode_starts_rollout, deterministic=False)
+            self._warm_start = decision.warm_start
+            scaled, mean, std = (x.cpu().numpy() for x in (decision.action, decision.mean, decision.std))
+            self._plan_std_log.append(float(std.mean()))
+        if action_noise is not None:
+            scaled = np.clip(scaled + action_noise(), -1, 1)
+        self._last_plan_mean, self._last_plan_std = mean.astype(np.float32), std.astype(np.float32)
+        scaled = scaled.astype(np.float32)
+        return self.policy.unscale_action(scaled), scaled
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        if self._vec_normalize_env is not None:
+            new_obs_ = self._vec_normalize_env.get_original_obs()
+            reward_ = self._vec_normalize_env.get_original_reward()
+        else:
+            self._last_original_obs, new_obs_, reward_ = self._last_obs, new_obs, reward
+        next_obs = deepcopy(new_obs_)
+        for i, done in enumerate(dones):
+            terminal_obs = infos[i].get("terminal_observation")
+            if done and terminal_obs is not None:
+                if self._vec_normalize_env is not None:
+                    terminal_obs = self._vec_normalize_env.unnormalize_obs(terminal_obs)
+                next_obs[i] = terminal_obs  # type: ignore[index]
+        replay_buffer.add(  # type: ignore[call-arg]
+            self._last_original_obs,  # type: ignore[arg-type]
+            next_obs,  # type: ignore[arg-type]
+            buffer_action,
+            reward_,
+            dones,
+            infos,
+            plan_mean=self._last_plan_mean,
+            plan_std=self._last_plan_std,
+        )
+        self._last_obs = new_obs
+        if self._vec_normalize_env is not None:
+            self._last_original_obs = new_obs_
+        self._episode_starts_rollout = np.asarray(dones, dtype=bool).copy()
+
+    # ------------------------------------------------------------------ training
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        lr = self.lr_schedule(self._current_progress_remaining)
+        self.logger.record("train/learning_rate", lr)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            for group in optimizer.param_groups:
+                group["lr"] = lr * group.get("lr_scale", 1.0)
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        if not self._pretrained:
+            # The seed-phase burst: as many updates as seed steps, at once.
+            gradient_steps = self.pretrain_steps if self.pretrain_steps is not None else max(self.learning_starts, 1)
+            self._pretrained = True
+        if gradient_steps <= 0:
+            return
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.policy.model_optimizer, self.policy.pi_optimizer])
+        stats: dict[str, list[th.Tensor]] = defaultdict(list)
+        for _ in range(gradient_steps):
+            for key, value in self._update(batch_size).items():
+                stats[key].append(value.detach())
+        self.policy.set_training_mode(False)
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in stats.items():
+            self.logger.record(f"train/{key}", th.stack(values).float().mean().item())
+
+    def _update(self, batch_size: int) -> dict[str, th.Tensor]:
+        """One world-model step, one constrained policy step and the target update."""
+        data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+        world_model, policy = self.policy.world_model, self.policy
+
+        wm = world_model_loss(
+            world_model,
+            data.observations,
+            data.actions,
+            data.rewards,
+            data.terminated,
+            self.gamma,
+            rho=self.rho,
+            consistency_coef=self.consistency_coef,
+            reward_coef=self.reward_coef,
+            value_coef=self.value_coef,
+        )
+        policy.model_optimizer.zero_grad(set_to_none=True)
+        wm.total.backward()
+        model_params = [p for group in policy.model_optimizer.param_groups for p in group["params"]]
+        grad_norm = th.nn.utils.clip_grad_norm_(model_params, self.grad_clip_norm)
+        policy.model_optimizer.step()
+
+        pi = policy_loss(
+            world_model,
+            wm.latents.detach(),
+            data.plan_mean,
+            data.plan_std,
+            policy.scale,
+            rho=self.rho,
+            entropy_coef=self.entropy_coef,
+            prior_coef=self.prior_coef,
+            scale_threshold=self.scale_threshold,
+            min_std=self.min_std,
+        )
+        policy.pi_optimizer.zero_grad(set_to_none=True)
+        pi.total.backward()
+        pi_grad_norm = th.nn.utils.clip_grad_norm_(world_model.pi.parameters(), self.grad_clip_norm)
+        policy.pi_optimizer.step()
+        world_model.soft_update_target(self.tau)
+        return {
+            "consistency_loss": wm.consistency,
+            "reward_loss": wm.reward,
+            "value_loss": wm.value,
+            "model_loss": wm.total,
+            "grad_norm": grad_norm,
+            "pi_loss": pi.total,
+            "q_loss": pi.q_loss,
+            "prior_loss": pi.prior_loss,
+            "prior_active": pi.prior_active,
+            "q_scale": pi.scale,
+            "pi_log_prob": pi.log_prob,
+            "pi_grad_norm": pi_grad_norm,
+        }
+
+    def dump_logs(self) -> None:
+        if self._plan_std_log:
+            self.logger.record("rollout/plan_std", safe_mean(self._plan_std_log))
+            self._plan_std_log = []
+        super().dump_logs()
+
+    def learn(
+        self: SelfTDMPCPC2,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "TDMPCPC2",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfTDMPCPC2:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # ------------------------------------------------------------------ saving
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "planner_config",
+            "_warm_start",
+            "_episode_starts_rollout",
+            "_last_plan_mean",
+            "_last_plan_std",
+            "_plan_std_log",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.model_optimizer", "policy.pi_optimizer"], []
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save as SB3 does, atomically: a temporary file beside the target is renamed onto it."""
+        if isinstance(path, io.BufferedIOBase):
+            return super().save(path, exclude, include)
+        _write_atomically(_atomic_target(path, ".zip"), lambda file: BaseAlgorithm.save(self, file, exclude, include))
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Save the replay buffer (pickle) atomically."""
+        if isinstance(path, io.BufferedIOBase):
+            return super().save_replay_buffer(path)
+        _write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
+
+    @classmethod
+    def load(cls, path, env: GymEnv | None = None, **kwargs):  # type: ignore[override]
+        model = super().load(path, env=env, **kwargs)
+        model._pretrained = model._n_updates > 0
+        return model
+
+
+class TDMPC2(TDMPCPC2):
+    """TD-MPC2: :class:`TDMPCPC2` with the policy constraint off (``prior_coef = 0``), for side-by-side runs."""
+
+    def __init__(self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs):
+        kwargs.setdefault("prior_coef", 0.0)
+        super().__init__(policy, env, **kwargs)

@@ -1,0 +1,125 @@
+"""Network layers: the LayerNorm + Mish block, MLPs built from it, and a vectorised Q ensemble."""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+import torch.nn.functional as F
+from torch import nn
+
+from sb3_tdmpc_pc2.math import SimNorm, simnorm
+
+
+class NormedLinear(nn.Linear):
+    """Linear -> (Dropout) -> LayerNorm -> activation, the block every TD-MPC2 network is made of."""
+
+    def __init__(
+        self, in_features: int, out_features: int, activation: nn.Module | None = None, dropout: float = 0.0
+    ) -> None:
+        super().__init__(in_features, out_features)
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else None
+        self.ln = nn.LayerNorm(out_features)
+        self.activation = activation if activation is not None else nn.Mish()
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        x = super().forward(x)
+        if self.dropout is not None:
+            x = self.dropout(x)
+        return self.activation(self.ln(x))
+
+
+def mlp(
+    in_dim: int, hidden_dims: list[int], out_dim: int, simnorm_dim: int | None = None, dropout: float = 0.0
+) -> nn.Sequential:
+    """Hidden :class:`NormedLinear` blocks, then a plain Linear output, or Linear -> LayerNorm -> SimNorm
+    when ``simnorm_dim`` is given. ``dropout`` applies to the first block only."""
+    dims = [in_dim, *hidden_dims]
+    layers: list[nn.Module] = [
+        NormedLinear(dims[i], dims[i + 1], dropout=dropout if i == 0 else 0.0) for i in range(len(hidden_dims))
+    ]
+    if simnorm_dim is not None:
+        layers.append(NormedLinear(dims[-1], out_dim, activation=SimNorm(simnorm_dim)))
+    else:
+        layers.append(nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*layers)
+
+
+def init_weights(module: nn.Module) -> None:
+    """TD-MPC2 initialisation: truncated-normal(0.02) weights, zero biases (LayerNorm stays 1/0)."""
+    if isinstance(module, nn.Linear):
+        nn.init.trunc_normal_(module.weight, std=0.02)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+    elif isinstance(module, EnsembleMLP):
+        for weight, bias in zip(module.weights, module.biases):
+            nn.init.trunc_normal_(weight, std=0.02)
+            nn.init.zeros_(bias)
+
+
+class EnsembleMLP(nn.Module):
+    """``num_members`` MLPs of identical shape (NormedLinear blocks, plain Linear output) held as stacked
+    parameters and evaluated with batched matrix multiplies: no Python loop over members.
+
+    All members read the same input, so the first layer is a single matmul against the members'
+    concatenated weights; later layers are one ``baddbmm`` each. ``forward(x, members=idx)`` evaluates
+    only the selected members (an index tensor, so no host synchronisation).
+    """
+
+    def __init__(self, num_members: int, in_dim: int, hidden_dims: list[int], out_dim: int, dropout: float = 0.0):
+        super().__init__()
+        self.num_members = num_members
+        dims = [in_dim, *hidden_dims, out_dim]
+        self.dims = dims
+        self.weights = nn.ParameterList(
+            [nn.Parameter(th.empty(num_members, dims[i], dims[i + 1])) for i in range(len(dims) - 1)]
+        )
+        self.biases = nn.ParameterList(
+            [nn.Parameter(th.zeros(num_members, 1, dims[i + 1])) for i in range(len(dims) - 1)]
+        )
+        self.ln_weights = nn.ParameterList([nn.Parameter(th.ones(num_members, 1, d)) for d in hidden_dims])
+        self.ln_biases = nn.ParameterList([nn.Parameter(th.zeros(num_members, 1, d)) for d in hidden_dims])
+        self.dropout = dropout
+        for weight in self.weights:  # default nn.Linear-like init; init_weights() applies TD-MPC2's
+            bound = 1.0 / math.sqrt(weight.shape[1])
+            nn.init.uniform_(weight, -bound, bound)
+
+    def zero_output_layer(self) -> None:
+        with th.no_grad():
+            self.weights[-1].zero_()
+            self.biases[-1].zero_()
+
+    def forward(self, x: th.Tensor, members: th.Tensor | None = None, detach_params: bool = False) -> th.Tensor:
+        """Evaluate members on a shared input.
+
+        :param x: input of shape ``(..., in_dim)``
+        :param members: indices of the members to evaluate (all when ``None``)
+        :param detach_params: use detached parameters (gradients still flow to ``x``)
+        :return: outputs of shape ``(num_selected, ..., out_dim)``
+        """
+        lead = x.shape[:-1]
+        x = x.reshape(-1, x.shape[-1])
+
+        def param(p: th.Tensor) -> th.Tensor:
+            p = p if members is None else p.index_select(0, members)
+            return p.detach() if detach_params else p
+
+        w0, b0 = param(self.weights[0]), param(self.biases[0])
+        n = w0.shape[0]
+        # (N, in) @ (in, n * out) -> (n, N, out)
+        h = (x @ w0.permute(1, 0, 2).reshape(x.shape[-1], -1)).reshape(x.shape[0], n, -1).transpose(0, 1) + b0
+        for i in range(len(self.weights)):
+            if i > 0:
+                h = th.baddbmm(param(self.biases[i]), h, param(self.weights[i]))
+            if i < len(self.ln_weights):
+                if i == 0 and self.dropout > 0 and self.training:
+                    h = F.dropout(h, self.dropout, training=True)
+                h = F.layer_norm(h, h.shape[-1:]) * param(self.ln_weights[i]) + param(self.ln_biases[i])
+                h = F.mish(h)
+        return h.reshape(n, *lead, h.shape[-1])
+
+    def extra_repr(self) -> str:
+        return f"num_members={self.num_members}, dims={self.dims}, dropout={self.dropout}"
+
+
+__all__ = ["EnsembleMLP", "NormedLinear", "SimNorm", "init_weights", "mlp", "simnorm"]

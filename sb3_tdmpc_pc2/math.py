@@ -1,0 +1,145 @@
+"""Numerical building blocks of TD-MPC2 / TD-M(PC)^2: symlog, two-hot, SimNorm, log-probs, running scale.
+
+Conventions follow the reference implementation exactly (see ``test_vectors.json`` in the project's
+reference material); each function says where it departs from the textbook form.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+import torch.nn.functional as F
+from torch import nn
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+def symlog(x: th.Tensor) -> th.Tensor:
+    """Symmetric log: ``sign(x) * log(1 + |x|)``."""
+    return th.sign(x) * th.log1p(th.abs(x))
+
+
+def symexp(x: th.Tensor) -> th.Tensor:
+    """Inverse of :func:`symlog`: ``sign(x) * (exp(|x|) - 1)``."""
+    return th.sign(x) * th.expm1(th.abs(x))
+
+
+def bin_centers(num_bins: int, vmin: float, vmax: float, device: th.device | str | None = None) -> th.Tensor:
+    """The ``num_bins`` support points of the discrete regression, evenly spaced in symlog space."""
+    return th.linspace(vmin, vmax, num_bins, device=device)
+
+
+def two_hot(x: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
+    """Encode scalars as two-hot vectors over ``num_bins`` bins in symlog space.
+
+    :param x: values of shape ``(..., 1)`` or ``(...)``
+    :return: weights of shape ``(..., num_bins)`` that sum to 1; ``symlog(x)`` is clamped to ``[vmin, vmax]``.
+    """
+    if x.shape[-1:] == (1,):
+        x = x.squeeze(-1)
+    bin_size = (vmax - vmin) / (num_bins - 1)
+    position = (th.clamp(symlog(x), vmin, vmax) - vmin) / bin_size
+    lower = th.floor(position).clamp(max=num_bins - 1)
+    upper_weight = (position - lower).unsqueeze(-1)
+    lower = lower.long().unsqueeze(-1)
+    out = th.zeros(*x.shape, num_bins, dtype=x.dtype, device=x.device)
+    out.scatter_(-1, lower, 1.0 - upper_weight)
+    # At the top bin the upper weight is exactly 0; clamping keeps the index in range.
+    out.scatter_add_(-1, (lower + 1).clamp(max=num_bins - 1), upper_weight)
+    return out
+
+
+def two_hot_inv(logits: th.Tensor, bins: th.Tensor) -> th.Tensor:
+    """Decode logits over ``bins`` to scalars: ``symexp(sum(softmax(logits) * bins))``, shape ``(..., 1)``."""
+    return symexp((F.softmax(logits, dim=-1) * bins).sum(-1, keepdim=True))
+
+
+def soft_cross_entropy(logits: th.Tensor, target: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
+    """Cross-entropy between predicted logits and the two-hot encoding of scalar targets, shape ``(..., 1)``."""
+    target_probs = two_hot(target, num_bins, vmin, vmax)
+    return -(target_probs * F.log_softmax(logits, dim=-1)).sum(-1, keepdim=True)
+
+
+def simnorm(x: th.Tensor, group_size: int = 8) -> th.Tensor:
+    """Simplicial normalisation: softmax within consecutive groups of ``group_size`` features."""
+    shape = x.shape
+    return F.softmax(x.reshape(*shape[:-1], -1, group_size), dim=-1).reshape(shape)
+
+
+class SimNorm(nn.Module):
+    """:func:`simnorm` as a module."""
+
+    def __init__(self, group_size: int = 8) -> None:
+        super().__init__()
+        self.group_size = group_size
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return simnorm(x, self.group_size)
+
+    def extra_repr(self) -> str:
+        return f"group_size={self.group_size}"
+
+
+def gaussian_log_prob(eps: th.Tensor, log_std: th.Tensor, convention: str = "reference") -> th.Tensor:
+    """Log-density of a diagonal Gaussian at standardised residual ``eps``, shape ``(..., 1)``.
+
+    ``convention="reference"`` (the default) is the one of the TD-MPC2 release that TD-M(PC)^2 forked and
+    with which the paper's numbers were produced: ``d * (sum_i(-eps_i^2 / 2 - log_std_i) - log(2 pi) / 2)``
+    with ``d`` the action dimension, i.e. the residual is multiplied by ``d``.
+    ``convention="textbook"`` is the usual ``sum_i(-eps_i^2 / 2 - log_std_i) - d / 2 * log(2 pi)``.
+    """
+    residual = (-0.5 * eps.pow(2) - log_std).sum(-1, keepdim=True)
+    d = eps.shape[-1]
+    if convention == "reference":
+        return d * (residual - 0.5 * LOG_2PI)
+    if convention == "textbook":
+        return residual - 0.5 * d * LOG_2PI
+    raise ValueError(f"Unknown log-prob convention {convention!r}; use 'reference' or 'textbook'.")
+
+
+def tanh_log_det_jacobian(squashed: th.Tensor) -> th.Tensor:
+    """``sum_i log(relu(1 - a_i^2) + 1e-6)`` for ``a = tanh(u)``, the correction subtracted from log-probs."""
+    return th.log(F.relu(1.0 - squashed.pow(2)) + 1e-6).sum(-1, keepdim=True)
+
+
+def squashed_log_std(raw: th.Tensor, log_std_min: float = -10.0, log_std_max: float = 2.0) -> th.Tensor:
+    """Map an unbounded network output to ``[log_std_min, log_std_max]`` through tanh."""
+    return log_std_min + 0.5 * (log_std_max - log_std_min) * (th.tanh(raw) + 1.0)
+
+
+def episode_discount(episode_length: int) -> float:
+    """TD-MPC2's discount rule: ``frac = L / 5``, ``gamma = clip((frac - 1) / frac, 0.95, 0.995)``."""
+    if episode_length <= 0:
+        raise ValueError(f"episode_length must be positive, got {episode_length}.")
+    frac = episode_length / 5.0
+    return float(min(max((frac - 1.0) / frac, 0.95), 0.995))
+
+
+class RunningScale(nn.Module):
+    """Running estimate of the Q-value scale ``S_q`` (the 5-95 percentile range, floored at 1).
+
+    ``update(x)``: ``S_q <- lerp(S_q, max(P95(x) - P5(x), 1), tau)`` with percentiles over the batch
+    (linear interpolation between order statistics, as ``torch.quantile``). The value is a buffer, so it
+    is saved with the policy's ``state_dict``.
+    """
+
+    value: th.Tensor
+    _quantiles: th.Tensor
+
+    def __init__(self, tau: float = 0.01) -> None:
+        super().__init__()
+        self.tau = tau
+        self.register_buffer("value", th.ones(()))
+        self.register_buffer("_quantiles", th.tensor([0.05, 0.95]), persistent=False)
+
+    @th.no_grad()
+    def update(self, x: th.Tensor) -> None:
+        low, high = th.quantile(x.detach().reshape(x.shape[0], -1).float(), self._quantiles, dim=0).mean(-1)
+        self.value.lerp_(th.clamp(high - low, min=1.0), self.tau)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return x / self.value
+
+    def extra_repr(self) -> str:
+        return f"tau={self.tau}"

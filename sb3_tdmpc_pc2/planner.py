@@ -1,0 +1,132 @@
+"""MPPI planning in the latent space of a :class:`~sb3_tdmpc_pc2.world_model.WorldModel`.
+
+:func:`plan` is a pure function of the world model, the latent start states and the warm-start mean,
+batched over environments and samples: one network call per horizon step for every sample of every
+environment, and no host synchronisation inside the loop (elite choice is sampled on the device).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch as th
+
+from sb3_tdmpc_pc2.world_model import WorldModel
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """MPPI settings (TD-MPC2 defaults; ``iterations`` is 6, or 8 when ``action_dim >= 20``)."""
+
+    horizon: int = 3
+    iterations: int = 6
+    num_samples: int = 512
+    num_elites: int = 64
+    num_pi_trajs: int = 24
+    temperature: float = 0.5
+    min_std: float = 0.05
+    max_std: float = 2.0
+    discount: float = 0.99
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}.")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}.")
+        if not 0 <= self.num_pi_trajs < self.num_samples:
+            raise ValueError(
+                f"num_pi_trajs must be in [0, num_samples); got num_pi_trajs={self.num_pi_trajs}, "
+                f"num_samples={self.num_samples}."
+            )
+        if not 1 <= self.num_elites <= self.num_samples:
+            raise ValueError(
+                f"num_elites must be in [1, num_samples]; got num_elites={self.num_elites}, "
+                f"num_samples={self.num_samples}."
+            )
+        if not 0 < self.min_std <= self.max_std:
+            raise ValueError(f"Need 0 < min_std <= max_std, got min_std={self.min_std}, max_std={self.max_std}.")
+        if self.temperature <= 0:
+            raise ValueError(f"temperature must be positive, got {self.temperature}.")
+        if not 0 <= self.discount <= 1:
+            raise ValueError(f"discount must be in [0, 1], got {self.discount}.")
+
+
+class PlanResult(NamedTuple):
+    """What one planning step returns, per environment."""
+
+    action: th.Tensor  #: mu_plan, first action of the chosen elite trajectory, (n_envs, action_dim)
+    std: th.Tensor  #: sigma_plan, the planner's std of the first step, (n_envs, action_dim)
+    mean: th.Tensor  #: final MPPI mean over the horizon (next warm start), (n_envs, horizon, action_dim)
+
+
+def estimate_value(world_model: WorldModel, z: th.Tensor, actions: th.Tensor, discount: float) -> th.Tensor:
+    """Value of action sequences from shared start latents.
+
+    ``sum_t discount^t R(z_t, a_t) + discount^H Q_avg(z_H, pi(z_H))``.
+
+    :param z: start latents, (n_envs, latent_dim)
+    :param actions: (n_envs, n_samples, horizon, action_dim)
+    :return: values, (n_envs, n_samples)
+    """
+    n_envs, n_samples, horizon, _ = actions.shape
+    z_t = z.unsqueeze(1).expand(n_envs, n_samples, z.shape[-1])
+    value = th.zeros(n_envs, n_samples, 1, device=z.device, dtype=z.dtype)
+    weight = 1.0
+    for t in range(horizon):
+        a_t = actions[:, :, t]
+        value = value + weight * world_model.reward_value(z_t, a_t)
+        z_t = world_model.next(z_t, a_t)
+        weight *= discount
+    terminal_action = world_model.policy(z_t).action
+    value = value + weight * world_model.q_value(z_t, terminal_action, "avg")
+    return value.squeeze(-1)
+
+
+def policy_trajectories(world_model: WorldModel, z: th.Tensor, num_trajs: int, horizon: int) -> th.Tensor:
+    """Action sequences proposed by rolling the policy prior through the dynamics, (n_envs, num_trajs, H, A)."""
+    z_t = z.unsqueeze(1).expand(z.shape[0], num_trajs, z.shape[-1])
+    actions = []
+    for t in range(horizon):
+        actions.append(world_model.policy(z_t).action)
+        if t < horizon - 1:
+            z_t = world_model.next(z_t, actions[-1])
+    return th.stack(actions, dim=2)
+
+
+@th.no_grad()
+def plan(world_model: WorldModel, z: th.Tensor, warm_start: th.Tensor, config: PlannerConfig) -> PlanResult:
+    """One receding-horizon MPPI step.
+
+    :param world_model: the world model (used in evaluation mode by the caller)
+    :param z: latent states, (n_envs, latent_dim)
+    :param warm_start: the previous step's MPPI mean, (n_envs, horizon, action_dim); zeros at an
+        episode start. It is shifted one step (last slot zero) to initialise the mean.
+    :param config: planner settings
+    """
+    n_envs, horizon, action_dim = warm_start.shape
+    num_samples, num_elites, num_pi = config.num_samples, config.num_elites, config.num_pi_trajs
+    actions = z.new_empty(n_envs, num_samples, horizon, action_dim)
+    if num_pi > 0:
+        actions[:, :num_pi] = policy_trajectories(world_model, z, num_pi, horizon)
+    mean = th.zeros_like(warm_start)
+    mean[:, :-1] = warm_start[:, 1:]
+    std = th.full_like(warm_start, config.max_std)
+
+    for _ in range(config.iterations):
+        noise = th.randn(n_envs, num_samples - num_pi, horizon, action_dim, device=z.device, dtype=z.dtype)
+        actions[:, num_pi:] = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp_(-1.0, 1.0)
+        value = estimate_value(world_model, z, actions, config.discount).nan_to_num_(0.0)
+        elite_value, elite_index = value.topk(num_elites, dim=1)
+        elite_actions = actions.gather(1, elite_index[:, :, None, None].expand(-1, -1, horizon, action_dim))
+        score = th.exp(config.temperature * (elite_value - elite_value.max(1, keepdim=True).values))
+        score = score / score.sum(1, keepdim=True)
+        weights = (score / (score.sum(1, keepdim=True) + 1e-9))[:, :, None, None]
+        mean = (weights * elite_actions).sum(1)
+        std = (weights * (elite_actions - mean.unsqueeze(1)).pow(2)).sum(1).sqrt().clamp_(config.min_std, config.max_std)
+
+    # Sample one elite in proportion to its score (Gumbel-max: stays on the device).
+    gumbel = -th.log(-th.log(th.rand_like(score).clamp_(1e-20, 1.0)))
+    choice = (score.log() + gumbel).argmax(1)
+    chosen = elite_actions[th.arange(n_envs, device=z.device), choice]
+    return PlanResult(chosen[:, 0], std[:, 0], mean)

@@ -1,0 +1,217 @@
+"""``TDMPCPolicy``: the world model, its optimisers and the MPPI planner behind SB3's ``predict``."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+
+from sb3_tdmpc_pc2.math import RunningScale
+from sb3_tdmpc_pc2.planner import PlannerConfig, plan
+from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
+
+
+class Act(NamedTuple):
+    """One decision for every env: the action, the behaviour Gaussian to store, the next warm start."""
+
+    action: th.Tensor  #: action in [-1, 1], (n_envs, action_dim)
+    mean: th.Tensor  #: behaviour mean mu (the planner's mu_plan), (n_envs, action_dim)
+    std: th.Tensor  #: behaviour std sigma, (n_envs, action_dim)
+    warm_start: th.Tensor  #: the planner's mean over the horizon, (n_envs, horizon, action_dim)
+
+
+def _adam_kwargs(device: th.device) -> dict[str, Any]:
+    """Fused Adam where this torch build has it for the device, else the multi-tensor one."""
+    try:
+        p = th.nn.Parameter(th.zeros(1, device=device))
+        th.optim.Adam([p], fused=True)
+        return {"fused": True}
+    except (RuntimeError, TypeError):
+        return {"foreach": True}
+
+
+class TDMPCPolicy(BasePolicy):
+    """Policy of TD-MPC2 / TD-M(PC)^2: a latent world model and an MPPI planner.
+
+    ``predict`` plans with MPPI and returns the planner's action (``deterministic=True``: its mean
+    ``mu_plan``; otherwise ``mu_plan + sigma_plan * eps``, clipped). The planner's warm start (its
+    previous mean over the horizon, per env) is the recurrent ``state`` that ``predict`` takes and
+    returns, an array of shape ``(n_envs, horizon, action_dim)``; ``episode_start=True`` resets an
+    env's warm start and a change in batch size resets all of them. With ``use_planner=False`` the
+    nominal policy pi acts instead (its mean when deterministic).
+
+    :param observation_space: flat ``Box`` observation space
+    :param action_space: ``Box`` action space
+    :param lr_schedule: learning-rate schedule
+    :param model_size: preset (1, 5, 19, 48 or 317, millions of parameters)
+    :param latent_dim, mlp_dim, enc_dim, num_enc_layers, num_q: explicit sizes overriding the preset
+    :param simnorm_dim: SimNorm group size
+    :param num_bins, vmin, vmax: two-hot discretisation of rewards and values (symlog space)
+    :param dropout: dropout of the Q heads' first layer
+    :param enc_lr_scale: encoder learning rate relative to the rest of the world model
+    :param planner: MPPI settings
+    :param use_planner: act with the planner (``True``) or with the nominal policy pi
+    :param log_prob_convention: ``"reference"`` (default, the paper's) or ``"textbook"``, see
+        :func:`sb3_tdmpc_pc2.math.gaussian_log_prob`
+    :param scale_tau: Polyak rate of the running Q scale S_q
+    :param optimizer_kwargs: extra keyword arguments of the world model's Adam
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        model_size: int = 5,
+        latent_dim: int | None = None,
+        mlp_dim: int | None = None,
+        enc_dim: int | None = None,
+        num_enc_layers: int | None = None,
+        num_q: int | None = None,
+        simnorm_dim: int = 8,
+        num_bins: int = 101,
+        vmin: float = -10.0,
+        vmax: float = 10.0,
+        dropout: float = 0.01,
+        enc_lr_scale: float = 0.3,
+        planner: PlannerConfig | None = None,
+        use_planner: bool = True,
+        log_prob_convention: str = "reference",
+        scale_tau: float = 0.01,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(observation_space, action_space, optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        assert isinstance(observation_space, spaces.Box) and isinstance(action_space, spaces.Box)
+        self.size = resolve_model_size(
+            model_size,
+            latent_dim=latent_dim,
+            mlp_dim=mlp_dim,
+            enc_dim=enc_dim,
+            num_enc_layers=num_enc_layers,
+            num_q=num_q,
+        )
+        self.model_size = model_size
+        self.simnorm_dim, self.num_bins, self.vmin, self.vmax = simnorm_dim, num_bins, vmin, vmax
+        self.dropout, self.enc_lr_scale = dropout, enc_lr_scale
+        self.planner = planner if planner is not None else PlannerConfig()
+        self.use_planner = use_planner
+        self.log_prob_convention = log_prob_convention
+        self.scale_tau = scale_tau
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.world_model = WorldModel(
+            obs_dim=self.observation_space.shape[0],
+            action_dim=self.action_space.shape[0],
+            size=self.size,
+            simnorm_dim=self.simnorm_dim,
+            num_bins=self.num_bins,
+            vmin=self.vmin,
+            vmax=self.vmax,
+            dropout=self.dropout,
+            log_prob_convention=self.log_prob_convention,
+        )
+        self.scale = RunningScale(self.scale_tau)
+        lr = lr_schedule(1)
+        adam = _adam_kwargs(self.device)
+        self.model_optimizer = th.optim.Adam(
+            self.world_model.model_parameter_groups(lr, self.enc_lr_scale), lr=lr, **{**adam, **self.optimizer_kwargs}
+        )
+        self.pi_optimizer = th.optim.Adam(
+            [{"params": list(self.world_model.pi.parameters()), "lr_scale": 1.0}], lr=lr, eps=1e-5, **adam
+        )
+        self.optimizer = self.model_optimizer
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            model_size=self.model_size,
+            latent_dim=self.size.latent_dim,
+            mlp_dim=self.size.mlp_dim,
+            enc_dim=self.size.enc_dim,
+            num_enc_layers=self.size.num_enc_layers,
+            num_q=self.size.num_q,
+            simnorm_dim=self.simnorm_dim,
+            num_bins=self.num_bins,
+            vmin=self.vmin,
+            vmax=self.vmax,
+            dropout=self.dropout,
+            enc_lr_scale=self.enc_lr_scale,
+            planner=self.planner,
+            use_planner=self.use_planner,
+            log_prob_convention=self.log_prob_convention,
+            scale_tau=self.scale_tau,
+            lr_schedule=self._dummy_schedule,
+        )
+        data.pop("squash_output", None)
+        return data
+
+    @property
+    def horizon(self) -> int:
+        return self.planner.horizon
+
+    def initial_state(self, n_envs: int) -> np.ndarray:
+        """The warm start of a fresh episode: zeros of shape ``(n_envs, horizon, action_dim)``."""
+        return np.zeros((n_envs, self.horizon, self.action_space.shape[0]), dtype=np.float32)
+
+    @th.no_grad()
+    def act(
+        self,
+        obs: th.Tensor,
+        warm_start: th.Tensor | None = None,
+        episode_start: th.Tensor | np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> Act:
+        """Decide for a batch of observations (``(n_envs, obs_dim)``), actions in [-1, 1]."""
+        n_envs, action_dim = obs.shape[0], self.action_space.shape[0]
+        z = self.world_model.encode(obs.float())
+        if not self.use_planner:
+            out = self.world_model.policy(z)
+            action = out.mean_action if deterministic else out.action
+            zeros = z.new_zeros(n_envs, self.horizon, action_dim)
+            return Act(action, out.mean_action, out.log_std.exp(), zeros)
+        if warm_start is None or warm_start.shape != (n_envs, self.horizon, action_dim):
+            warm_start = z.new_zeros(n_envs, self.horizon, action_dim)
+        elif episode_start is not None:
+            keep = 1.0 - th.as_tensor(episode_start, dtype=z.dtype, device=z.device).reshape(n_envs, 1, 1)
+            warm_start = warm_start.to(z) * keep
+        result = plan(self.world_model, z, warm_start, self.planner)
+        action = result.action
+        if not deterministic:
+            action = (action + result.std * th.randn_like(action)).clamp_(-1.0, 1.0)
+        return Act(action, result.action, result.std, result.mean)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self.act(observation, deterministic=deterministic).action
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | np.ndarray | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Plan an action for each observation; ``state`` is the planner's warm start (see the class)."""
+        self.set_training_mode(False)
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            raise ValueError(
+                "predict() got a tuple (obs, info): you are mixing the Gymnasium API (`obs, info = env.reset()`) "
+                "with the VecEnv API. Pass only the observation."
+            )
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        if isinstance(state, tuple):  # SB3 recurrent convention: a tuple of arrays
+            state = state[0] if len(state) > 0 else None
+        warm_start = None if state is None else th.as_tensor(np.asarray(state, dtype=np.float32), device=self.device)
+        decision = self.act(obs_tensor, warm_start, episode_start, deterministic)
+        actions = self.unscale_action(decision.action.cpu().numpy().reshape((-1, *self.action_space.shape)))
+        new_state = decision.warm_start.cpu().numpy()
+        if not vectorized_env:
+            actions = actions.squeeze(axis=0)
+        return actions, new_state
