@@ -229,3 +229,15 @@ def test_render_rgb_array() -> None:
     assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8
     assert frame.std() > 0  # an actual picture, not a blank buffer
     env.close()
+
+
+def test_sb3_algorithms_take_the_id_without_warnings() -> None:
+    from stable_baselines3 import PPO, SAC
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sac = SAC("MlpPolicy", "cartpole-swingup", learning_starts=8, buffer_size=100, batch_size=8, device="cpu")
+        sac.learn(16)
+        ppo = PPO("MlpPolicy", "humanoid-run", n_steps=8, batch_size=8, n_epochs=1, device="cpu")
+    assert sac.num_timesteps == 16
+    assert ppo.env.observation_space.shape == (67,) and ppo.env.action_space.shape == (21,)
