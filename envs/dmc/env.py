@@ -86,6 +86,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         obs_spec = self._dm_env.observation_spec()
         #: Keys of the dm-control observation dict, in the order they are concatenated.
         self.observation_keys: tuple[str, ...] = tuple(obs_spec)
+        self._vector_observations = all(len(spec.shape) == 1 for spec in obs_spec.values())
         obs_dim = sum(int(np.prod(spec.shape)) for spec in obs_spec.values())
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
 
@@ -114,7 +115,11 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._dm_env.physics
 
     def _flatten(self, obs: dict[str, Any]) -> np.ndarray:
-        return np.concatenate([np.ravel(obs[key]) for key in self.observation_keys], dtype=np.float32)
+        if self._vector_observations:  # skip np.ravel, a measurable cost on cheap tasks
+            parts = [obs[key] for key in self.observation_keys]
+        else:
+            parts = [np.ravel(obs[key]) for key in self.observation_keys]
+        return np.concatenate(parts, dtype=np.float32)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
