@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import subprocess
 import sys
@@ -241,3 +242,9 @@ def test_sb3_algorithms_take_the_id_without_warnings() -> None:
         ppo = PPO("MlpPolicy", "humanoid-run", n_steps=8, batch_size=8, n_epochs=1, device="cpu")
     assert sac.num_timesteps == 16
     assert ppo.env.observation_space.shape == (67,) and ppo.env.action_space.shape == (21,)
+
+
+def test_cheetah_model_deprecation_is_not_logged(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING):
+        make_dmc("cheetah-run").close()
+    assert not [r for r in caplog.records if "settotalmass" in r.getMessage()]

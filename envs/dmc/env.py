@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -15,6 +16,14 @@ configure_headless_gl()
 
 from dm_control import suite  # noqa: E402  (MUJOCO_GL must be set before dm_control is imported)
 from shimmy.dm_control_compatibility import DmControlCompatibilityV0  # noqa: E402
+
+
+def _drop_asset_deprecation(record: logging.LogRecord) -> bool:
+    """Drop MuJoCo's notice about ``settotalmass`` in dm-control's own cheetah model, logged per load."""
+    return "compiler attribute 'settotalmass' is deprecated" not in record.getMessage()
+
+
+logging.getLogger("absl").addFilter(_drop_asset_deprecation)
 
 #: Camera TD-MPC2 renders each domain with (0 unless listed).
 _RENDER_CAMERA = {"quadruped": 2}
