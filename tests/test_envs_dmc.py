@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -248,3 +249,12 @@ def test_cheetah_model_deprecation_is_not_logged(caplog: pytest.LogCaptureFixtur
     with caplog.at_level(logging.WARNING):
         make_dmc("cheetah-run").close()
     assert not [r for r in caplog.records if "settotalmass" in r.getMessage()]
+
+
+def test_readme_table_lists_every_id() -> None:
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    section = readme.split("## DeepMind Control environments", 1)[1].split("\n## ", 1)[0]
+    rows = [line.split("|")[1:5] for line in section.splitlines() if line.startswith("| `")]
+    assert [cells[0].strip(" `") for cells in rows] == env_ids(), "regenerate with python -m envs.dmc --markdown"
+    dims = {cells[0].strip(" `"): (int(cells[2]), int(cells[3])) for cells in rows}
+    assert dims["dog-run"] == (223, 38) and dims["humanoid-run"] == (67, 21) and dims["cartpole-swingup"] == (5, 1)
