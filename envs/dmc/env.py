@@ -77,7 +77,8 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         if episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {episode_length}.")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}.")
+            modes = self.metadata["render_modes"]
+            raise ValueError(f"render_mode must be None or one of {modes}, got {render_mode!r}.")
 
         self.task_id = task
         self.action_repeat = action_repeat
