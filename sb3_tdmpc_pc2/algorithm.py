@@ -262,8 +262,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     @staticmethod
     def _episode_length(env: VecEnv, need: bool) -> int | None:
-        """The time limit of the env, from its spec or TimeLimit wrapper."""
-        for attr in ("spec", "_max_episode_steps"):
+        """The time limit of the env: its spec, a TimeLimit wrapper, or the env's own ``episode_length``."""
+        for attr in ("spec", "_max_episode_steps", "episode_length"):
             try:
                 value = env.get_attr(attr, indices=0)[0]
             except AttributeError:
