@@ -76,6 +76,13 @@ class H1HandEnv(gym.Env):
         """Inverse of :meth:`action_to_ctrl` (for scripted controllers)."""
         return ((np.asarray(ctrl) - self._ctrl_mid) / self._ctrl_half).astype(np.float32)
 
+    def keyframe_action(self) -> np.ndarray:
+        """The action commanding every actuator to its joint's (or tendon's) keyframe value."""
+        scratch = mujoco.MjData(self.model)
+        scratch.qpos[:] = self.init_qpos
+        mujoco.mj_forward(self.model, scratch)
+        return self.ctrl_to_action(scratch.actuator_length)
+
     def _get_obs(self) -> np.ndarray:
         d = self.data
         return np.concatenate([d.qpos, d.qvel, self.task.observation(d)]).astype(np.float32)
