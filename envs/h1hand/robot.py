@@ -29,6 +29,9 @@ SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3
 FOOT_CENTER = (0.039, 0.0, -0.045)
 FOOT_HALF = (0.125, 0.04, 0.023)
 
+# Position of the tracking camera relative to the robot's centre of mass (it looks at the centre of mass).
+TRACK_CAMERA_OFFSET = (-1.2, -3.2, 1.8)
+
 # Bodies whose mesh is fitted with a box (trunk pieces); every other mesh becomes a capsule.
 _BOX_BODIES = ("pelvis", "torso_link")
 _PRIMITIVES = {
@@ -188,12 +191,16 @@ def add_robot(spec: mujoco.MjSpec) -> None:
             objtype=sensor_objects[info["type"]],
             objname=info["object"],
         )
-    # Tracking camera: follows the robot's centre of mass from the side.
+    # Tracking camera: keeps its offset to the robot's centre of mass, looking at it from the side and above.
+    offset = np.array(TRACK_CAMERA_OFFSET)
+    forward = -offset / np.linalg.norm(offset)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
     bodies["pelvis"].add_camera(
         name="track",
         mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM,
-        pos=[0.0, -4.0, 0.6],
-        xyaxes=[1.0, 0.0, 0.0, 0.0, 0.15, 1.0],
+        pos=offset.tolist(),
+        xyaxes=[*right, *np.cross(right, forward)],
     )
 
 

@@ -70,13 +70,11 @@ def _reach(spec: mujoco.MjSpec) -> None:
 
 
 def _hurdle(spec: mujoco.MjSpec) -> None:
-    """Thin hurdles across a 4 m wide track every 4 m, 0.15 to 0.35 m high, between side walls."""
+    """Thin 4 m wide hurdles every 4 m along the track, 0.15 to 0.35 m high."""
     heights = (0.15, 0.25, 0.35)
     for i, x in enumerate(np.arange(3.0, 60.0, 4.0)):
         h = heights[i % len(heights)]
         _static_box(spec, f"hurdle_{i}", (float(x), 0.0, h / 2), (0.05, 2.0, h / 2))
-    for side in (-1, 1):
-        _static_box(spec, f"hurdle_side_{side}", (30.0, 2.1 * side, 0.5), (31.0, 0.05, 0.5), _PROP_RGBA)
 
 
 def _crawl(spec: mujoco.MjSpec) -> None:
