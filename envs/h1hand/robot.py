@@ -145,11 +145,6 @@ def add_robot(spec: mujoco.MjSpec) -> None:
     for info in sorted(fig["joints"], key=lambda j: j["qpos_index"]):
         _add_joint(bodies[info["body"]], info)
     _add_collision_geoms(bodies, fig["collision_geoms"], fig["geom_defaults"]["friction"])
-    # A visual-only head so renders read as a humanoid (no mass, no contacts).
-    bodies["torso_link"].add_geom(
-        type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.09, 0, 0], pos=[0.02, 0, 0.64],
-        contype=0, conaffinity=0, rgba=_ROBOT_RGBA,
-    )
     for info in fig["sites"]:
         site = bodies[info["body"]].add_site(name=info["name"], pos=info["pos"], size=[0.01, 0.01, 0.01])
         if info["name"].endswith("_foot"):
