@@ -104,7 +104,7 @@ def _episode(env: H1HandEnv, policy, seed: int, steps: int = 300) -> tuple[int |
 def test_keyframe_hold_stays_up_then_topples(run_env):
     """Upstream: head 1.67 m at reset, ~1.50 m after 100 steps, termination at step ~127."""
     action = run_env.keyframe_action()
-    results = [_episode(run_env, lambda rng: action, seed) for seed in range(5)]
+    results = [_episode(run_env, lambda rng: action, seed) for seed in range(8)]
     ends = [r[0] for r in results]
     assert all(e is not None for e in ends), ends
     assert 89 <= np.mean(ends) <= 165, ends

@@ -108,7 +108,7 @@ class Task:
 class Stand(Task):
     name, success_bar = "stand", 800.0
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         terms = self.common_terms(data)
         terms["still"] = still_term(self.com_velocity(data)[:2])
         return float(np.prod(list(terms.values()))), terms
@@ -119,7 +119,7 @@ class Walk(Task):
     move_speed: ClassVar[float] = 1.0
     upright_bound: ClassVar[float] = 0.9
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         terms = self.common_terms(data)
         terms["upright"] = upright_term(self.torso_upright(data), self.upright_bound)
         terms["move"] = move_term(float(self.com_velocity(data)[0]), self.move_speed)
@@ -142,7 +142,7 @@ class Crawl(Task):
     name, success_bar, min_root_z = "crawl", None, None
     crawl_quat = np.array([0.75, 0.0, 0.65, 0.0])
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         imu = data.site_xpos[self._imu]
         terms = {
             "small_control": small_control_term(data.actuator_force),
@@ -160,7 +160,7 @@ class Crawl(Task):
 class Stair(Task):
     name, min_root_z = "stair", None
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         head_z = self.head_z(data)
         feet_z = data.site_xpos[self._feet, 2]
         terms = {
@@ -171,7 +171,7 @@ class Stair(Task):
         }
         return float(np.prod(list(terms.values()))), terms
 
-    def terminated(self, data):
+    def terminated(self, data: mujoco.MjData) -> bool:
         return self.torso_upright(data) < 0.1
 
 
@@ -182,7 +182,7 @@ class Slide(Stair):
 class Pole(Task):
     name, success_bar, contact_prefix = "pole", 700.0, "pole_"
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         terms = self.common_terms(data)
         terms["move"] = move_term(float(self.com_velocity(data)[0]), 0.5)
         terms["collision"] = float(self.touching(data))
@@ -199,10 +199,14 @@ class Maze(Task):
     checkpoint_bonus: ClassVar[float] = 100.0
     move_speed: ClassVar[float] = 2.0
 
-    def reset(self, data, rng):
+    def __init__(self, model: mujoco.MjModel) -> None:
+        super().__init__(model)
+        self.checkpoint = 0  # index of the checkpoint being approached
+
+    def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
         self.checkpoint = 0
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         terms = self.common_terms(data)
         offset = self.checkpoints[self.checkpoint] - data.qpos[:2]
         dist = float(np.linalg.norm(offset))
@@ -224,11 +228,11 @@ class Maze(Task):
 class SitSimple(Task):
     name, success_bar, min_root_z = "sit_simple", 750.0, 0.5
 
-    def __init__(self, model):
+    def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
         self._seat = model.geom("chair_seat").id
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         seat = data.geom_xpos[self._seat]
         imu = data.site_xpos[self._imu]
         on_chair = tolerance(data.qpos[:2] - seat[:2], bounds=(-0.19, 0.19), margin=0.2)
@@ -250,11 +254,11 @@ class SitHard(SitSimple):
 
     name = "sit_hard"
 
-    def __init__(self, model):
+    def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
         self._chair_qpos = model.jnt_qposadr[model.joint("chair_free").id]
 
-    def reset(self, data, rng):
+    def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
         adr = self._chair_qpos
         yaw = rng.uniform(-0.35, 0.35)
         data.qpos[adr:adr + 3] = [scenes.CHAIR_POS[0] + rng.uniform(-0.1, 0.05), rng.uniform(-0.1, 0.1), 0.0]
@@ -267,18 +271,18 @@ class BalanceSimple(Task):
     name, min_root_z = "balance_simple", 0.8
     robot_height = scenes.BALANCE_BOARD_TOP
 
-    def __init__(self, model):
+    def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
         self._board = model.body("board").id
         self._sphere = model.geom("sphere").id
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         terms = self.common_terms(data)
         terms["standing"] = standing_term(self.head_z(data), STAND_HEIGHT + scenes.BALANCE_BOARD_TOP)
         terms["still"] = still_term(self.com_velocity(data)[:2])
         return float(np.prod(list(terms.values()))), terms
 
-    def terminated(self, data):
+    def terminated(self, data: mujoco.MjData) -> bool:
         board, sphere = data.xpos[self._board], data.geom_xpos[self._sphere]
         off_sphere = np.linalg.norm(board[:2] - sphere[:2]) > scenes.BOARD_HALF[0] or board[2] < sphere[2]
         return bool(off_sphere) or super().terminated(data)
@@ -289,11 +293,11 @@ class BalanceHard(BalanceSimple):
 
     name = "balance_hard"
 
-    def __init__(self, model):
+    def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
         self._sphere_dof = model.jnt_dofadr[model.joint("sphere_free").id]
 
-    def reset(self, data, rng):
+    def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
         speed, heading = rng.uniform(0.1, 0.3), rng.uniform(0, 2 * np.pi)
         velocity = speed * np.array([np.cos(heading), np.sin(heading)])
         adr = self._sphere_dof
@@ -306,18 +310,18 @@ class Reach(Task):
 
     name, min_root_z = "reach", None
 
-    def __init__(self, model):
+    def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
         self._hand = model.site("left_hand").id
         self._mocap = model.body_mocapid[model.body("target").id]
 
-    def reset(self, data, rng):
+    def reset(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
         data.mocap_pos[self._mocap] = rng.uniform(scenes.REACH_TARGET_LOW, scenes.REACH_TARGET_HIGH)
 
-    def observation(self, data):
+    def observation(self, data: mujoco.MjData) -> np.ndarray:
         return np.concatenate([data.site_xpos[self._hand], data.mocap_pos[self._mocap]])
 
-    def reward(self, data):
+    def reward(self, data: mujoco.MjData) -> tuple[float, dict[str, float]]:
         terms = self.common_terms(data)
         dist = float(np.linalg.norm(data.site_xpos[self._hand] - data.mocap_pos[self._mocap]))
         terms["proximity"] = float(tolerance(dist, bounds=(0.0, 0.05), margin=1.0))
