@@ -19,10 +19,12 @@ import numpy as np
 
 FIGURES_PATH = Path(__file__).with_name("figures.json")
 
-# Collision filtering: robot geoms touch scene geoms only; scene geoms (floor, props, free objects) touch
-# everything. A pair collides when (contype1 & conaffinity2) or (contype2 & conaffinity1).
+# Collision filtering: robot geoms touch scene geoms (floor, props, free objects), which touch everything;
+# within the robot only the left leg touches the right leg (the feet and shins cannot pass through each
+# other). A pair collides when (contype1 & conaffinity2) or (contype2 & conaffinity1).
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3
+LEFT_LEG_BIT, RIGHT_LEG_BIT = 4, 8
 
 # Feet: a flat box per ankle link, in the ankle body's frame. Length and fore-aft offset follow the foot
 # mesh's extent; the sole sits at the height the keyframe posture puts on the ground (ankle 0.069 m up).
@@ -34,6 +36,7 @@ TRACK_CAMERA_OFFSET = (-1.2, -3.2, 1.8)
 
 # Bodies whose mesh is fitted with a box (trunk pieces); every other mesh becomes a capsule.
 _BOX_BODIES = ("pelvis", "torso_link")
+_LEG_PREFIXES = tuple(f"{side}_{part}" for side in ("left", "right") for part in ("hip_pitch", "knee", "ankle"))
 _PRIMITIVES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
     "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -121,13 +124,18 @@ def _add_collision_geoms(bodies: dict[str, mujoco.MjsBody], geoms: list[dict[str
         else:
             kind, size, pos, quat = fit_primitive(geom)
         hand = geom["body"].startswith(("lh_", "rh_"))
+        contype, conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+        if geom["body"].startswith(_LEG_PREFIXES):
+            left = geom["body"].startswith("left")
+            contype |= LEFT_LEG_BIT if left else RIGHT_LEG_BIT
+            conaffinity |= RIGHT_LEG_BIT if left else LEFT_LEG_BIT
         body.add_geom(
             type=_PRIMITIVES[kind],
             size=size,
             pos=pos,
             quat=quat,
-            contype=ROBOT_CONTYPE,
-            conaffinity=ROBOT_CONAFFINITY,
+            contype=contype,
+            conaffinity=conaffinity,
             condim=3,
             friction=friction,
             rgba=_HAND_RGBA if hand else _ROBOT_RGBA,
