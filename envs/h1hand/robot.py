@@ -4,7 +4,7 @@ Every body, joint, actuator, tendon, site and sensor is taken from ``figures.jso
 :mod:`envs.h1hand.extract_figures`) in the upstream order, so ``qpos`` has 76 entries and ``qvel`` 75.
 HumanoidBench's meshes cannot ship; each mesh collision geom is replaced by a primitive fitted to the
 mesh's listed half-extents (our own fitting rule, :func:`fit_primitive`), the feet by flat boxes.
-Robot geoms collide with the scene but not with each other (a speed choice, see the README).
+Robot geoms collide with the scene; within the robot only the two legs collide (a speed choice).
 """
 
 from __future__ import annotations
