@@ -11,6 +11,46 @@ from torch import nn
 from sb3_tdmpc_pc2.math import SimNorm, simnorm
 
 
+def _mish_ratio(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """``tanh(softplus(x)) = n / (n + 2)`` with ``n = e^x (e^x + 2)``, and ``e^x`` (clamped: the ratio is 1 there)."""
+    e = th.exp(x.clamp(max=20.0))
+    n = e * (e + 2.0)
+    return n / (n + 2.0), e
+
+
+class _MishFunction(th.autograd.Function):
+    """Mish from a single exp, with a hand-written backward (``aten::mish`` is ~3x slower on CPU)."""
+
+    @staticmethod
+    def forward(ctx, x: th.Tensor) -> th.Tensor:  # type: ignore[override]
+        ratio, _ = _mish_ratio(x)
+        ctx.save_for_backward(x)
+        return ratio.mul_(x)
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor) -> th.Tensor:  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        t, e = _mish_ratio(x)
+        # d/dx x tanh(sp(x)) = t + x (1 - t^2) sigmoid(x)
+        return grad * (t + x * (1.0 - t * t) * (e / (1.0 + e)))
+
+
+def mish(x: th.Tensor) -> th.Tensor:
+    """``x * tanh(softplus(x))``, equal to ``F.mish`` within float rounding, faster on CPU."""
+    if th.is_grad_enabled() and x.requires_grad:
+        return _MishFunction.apply(x)
+    e = th.exp(x.clamp(max=20.0))
+    n = e.mul_(e + 2.0)
+    return n.div_(n + 2.0).mul_(x)
+
+
+class Mish(nn.Module):
+    """:func:`mish` as a module."""
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return mish(x)
+
+
 class NormedLinear(nn.Linear):
     """Linear -> (Dropout) -> LayerNorm -> activation, the block every TD-MPC2 network is made of."""
 
@@ -20,13 +60,16 @@ class NormedLinear(nn.Linear):
         super().__init__(in_features, out_features)
         self.dropout = nn.Dropout(dropout) if dropout > 0 else None
         self.ln = nn.LayerNorm(out_features)
-        self.activation = activation if activation is not None else nn.Mish()
+        self.activation = activation if activation is not None else Mish()
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        x = super().forward(x)
+    def post(self, x: th.Tensor) -> th.Tensor:
+        """Everything after the affine map: (dropout), LayerNorm, activation."""
         if self.dropout is not None:
             x = self.dropout(x)
         return self.activation(self.ln(x))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.post(super().forward(x))
 
 
 def mlp(
@@ -115,11 +158,11 @@ class EnsembleMLP(nn.Module):
                 if i == 0 and self.dropout > 0 and self.training:
                     h = F.dropout(h, self.dropout, training=True)
                 h = F.layer_norm(h, h.shape[-1:]) * param(self.ln_weights[i]) + param(self.ln_biases[i])
-                h = F.mish(h)
+                h = mish(h)
         return h.reshape(n, *lead, h.shape[-1])
 
     def extra_repr(self) -> str:
         return f"num_members={self.num_members}, dims={self.dims}, dropout={self.dropout}"
 
 
-__all__ = ["EnsembleMLP", "NormedLinear", "SimNorm", "init_weights", "mlp", "simnorm"]
+__all__ = ["EnsembleMLP", "Mish", "NormedLinear", "SimNorm", "init_weights", "mish", "mlp", "simnorm"]

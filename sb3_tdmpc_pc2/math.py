@@ -62,9 +62,15 @@ def soft_cross_entropy(logits: th.Tensor, target: th.Tensor, num_bins: int, vmin
 
 
 def simnorm(x: th.Tensor, group_size: int = 8) -> th.Tensor:
-    """Simplicial normalisation: softmax within consecutive groups of ``group_size`` features."""
+    """Simplicial normalisation: softmax within consecutive groups of ``group_size`` features.
+
+    Written out (exp of the shifted values over the group sum) because ``F.softmax`` over a last
+    dimension of 8 is several times slower on CPU; the per-group max shift keeps it exact.
+    """
     shape = x.shape
-    return F.softmax(x.reshape(*shape[:-1], -1, group_size), dim=-1).reshape(shape)
+    groups = x.reshape(*shape[:-1], -1, group_size)
+    e = th.exp(groups - groups.amax(-1, keepdim=True).detach())
+    return (e / e.sum(-1, keepdim=True)).reshape(shape)
 
 
 class SimNorm(nn.Module):

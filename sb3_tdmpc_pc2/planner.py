@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import torch as th
 
-from sb3_tdmpc_pc2.world_model import WorldModel
+from sb3_tdmpc_pc2.world_model import RolloutWeights, WorldModel
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ class PlanResult(NamedTuple):
 def estimate_value(world_model: WorldModel, z: th.Tensor, actions: th.Tensor, discount: float) -> th.Tensor:
     """Value of action sequences from shared start latents.
 
-    ``sum_t discount^t R(z_t, a_t) + discount^H Q_avg(z_H, pi(z_H))``.
+    ``sum_t discount^t R(z_t, a_t) + discount^H Q_avg(z_H, pi(z_H))``, computed plainly.
 
     :param z: start latents, (n_envs, latent_dim)
     :param actions: (n_envs, n_samples, horizon, action_dim)
@@ -80,6 +80,30 @@ def estimate_value(world_model: WorldModel, z: th.Tensor, actions: th.Tensor, di
         weight *= discount
     terminal_action = world_model.policy(z_t).action
     value = value + weight * world_model.q_value(z_t, terminal_action, "avg")
+    return value.squeeze(-1)
+
+
+def estimate_value_fast(
+    world_model: WorldModel,
+    z: th.Tensor,
+    actions: th.Tensor,
+    discount: float,
+    weights: RolloutWeights,
+    projected: th.Tensor,
+) -> th.Tensor:
+    """:func:`estimate_value` with the shared start state's first-layer half precomputed (``projected``,
+    from :meth:`WorldModel.project_latent`, (n_envs, 2 * mlp_dim)) and dynamics and reward sharing one
+    matmul per step. Same values, same random draws."""
+    n_envs, n_samples, horizon, _ = actions.shape
+    z_t = z.unsqueeze(1)
+    value = th.zeros(n_envs, n_samples, 1, device=z.device, dtype=z.dtype)
+    weight = 1.0
+    for t in range(horizon):
+        z_t, reward = world_model.rollout_step(z_t, actions[:, :, t], weights, projected.unsqueeze(1) if t == 0 else None)
+        value.add_(reward, alpha=weight)
+        weight *= discount
+    terminal_action = world_model.policy(z_t).action
+    value.add_(world_model.q_value(z_t, terminal_action, "avg"), alpha=weight)
     return value.squeeze(-1)
 
 
@@ -112,11 +136,13 @@ def plan(world_model: WorldModel, z: th.Tensor, warm_start: th.Tensor, config: P
     mean = th.zeros_like(warm_start)
     mean[:, :-1] = warm_start[:, 1:]
     std = th.full_like(warm_start, config.max_std)
+    rollout = world_model.rollout_weights()
+    projected = world_model.project_latent(z, rollout)
 
     for _ in range(config.iterations):
         noise = th.randn(n_envs, num_samples - num_pi, horizon, action_dim, device=z.device, dtype=z.dtype)
         actions[:, num_pi:] = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp_(-1.0, 1.0)
-        value = estimate_value(world_model, z, actions, config.discount).nan_to_num_(0.0)
+        value = estimate_value_fast(world_model, z, actions, config.discount, rollout, projected).nan_to_num_(0.0)
         elite_value, elite_index = value.topk(num_elites, dim=1)
         elite_actions = actions.gather(1, elite_index[:, :, None, None].expand(-1, -1, horizon, action_dim))
         score = th.exp(config.temperature * (elite_value - elite_value.max(1, keepdim=True).values))

@@ -167,6 +167,7 @@ class TDMPCPolicy(BasePolicy):
         deterministic: bool = False,
     ) -> Act:
         """Decide for a batch of observations (``(n_envs, obs_dim)``), actions in [-1, 1]."""
+        self.set_training_mode(False)  # no dropout while acting
         n_envs, action_dim = obs.shape[0], self.action_space.shape[0]
         z = self.world_model.encode(obs.float())
         if not self.use_planner:

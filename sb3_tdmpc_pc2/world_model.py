@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch as th
+import torch.nn.functional as F
 from torch import nn
 
 from sb3_tdmpc_pc2.layers import EnsembleMLP, init_weights, mlp
@@ -62,6 +63,14 @@ class PolicyOutput(NamedTuple):
     log_std: th.Tensor  #: log standard deviation of the pre-tanh Gaussian
 
 
+class RolloutWeights(NamedTuple):
+    """The first layers of dynamics and reward stacked into one affine map (they read the same input)."""
+
+    weight: th.Tensor  #: (2 * mlp_dim, latent_dim + action_dim)
+    bias: th.Tensor  #: (2 * mlp_dim,)
+    latent_dim: int
+
+
 class WorldModel(nn.Module):
     """Encoder ``h(s)``, dynamics ``d(z, a)``, reward ``R(z, a)``, policy ``pi(z)`` and Q ensemble.
 
@@ -113,6 +122,35 @@ class WorldModel(nn.Module):
 
     def reward_logits(self, z: th.Tensor, action: th.Tensor) -> th.Tensor:
         return self.reward(th.cat([z, action], dim=-1))
+
+    def rollout_weights(self) -> RolloutWeights:
+        """Stacked first layers of dynamics and reward, for :meth:`rollout_step` (build once per plan)."""
+        first_dyn, first_rew = self.dynamics[0], self.reward[0]
+        return RolloutWeights(
+            th.cat([first_dyn.weight, first_rew.weight]), th.cat([first_dyn.bias, first_rew.bias]), self.size.latent_dim
+        )
+
+    def project_latent(self, z: th.Tensor, weights: RolloutWeights) -> th.Tensor:
+        """The latent half of the stacked first layers (plus bias), for a start state shared by many actions."""
+        return F.linear(z, weights.weight[:, : weights.latent_dim], weights.bias)
+
+    def rollout_step(
+        self, z: th.Tensor, action: th.Tensor, weights: RolloutWeights, projected: th.Tensor | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """``(d(z, a), R(z, a))`` with one matmul for both first layers.
+
+        :param projected: :meth:`project_latent` of ``z`` broadcastable to the batch; when given, only
+            the action half of the first layers is computed here.
+        :return: next latent and scalar reward, equal to :meth:`next` and :meth:`reward_value`
+        """
+        if projected is None:
+            hidden = F.linear(th.cat([z, action], dim=-1), weights.weight, weights.bias)
+        else:
+            hidden = projected + F.linear(action, weights.weight[:, weights.latent_dim :])
+        hidden_dyn, hidden_rew = hidden.chunk(2, dim=-1)
+        next_z = self.dynamics[1:](self.dynamics[0].post(hidden_dyn))
+        reward = two_hot_inv(self.reward[1:](self.reward[0].post(hidden_rew)), self.bins)
+        return next_z, reward
 
     def policy(self, z: th.Tensor, eps: th.Tensor | None = None) -> PolicyOutput:
         """Sample from the squashed-Gaussian policy prior; ``eps`` fixes the noise (for tests)."""

@@ -30,6 +30,16 @@ class QuadraticWorld:
     def q_value(self, z, a, reduce="avg"):
         return th.zeros(*z.shape[:-1], 1)
 
+    # The planner's fused rollout interface (see WorldModel.rollout_step).
+    def rollout_weights(self):
+        return None
+
+    def project_latent(self, z, weights):
+        return z
+
+    def rollout_step(self, z, a, weights, projected=None):
+        return z, self.reward_value(z, a)
+
 
 def config(**kwargs):
     defaults = dict(horizon=3, iterations=8, num_samples=256, num_elites=32, num_pi_trajs=4, temperature=0.5, discount=0.9)

@@ -1,0 +1,119 @@
+"""Each hot-path optimisation returns the values of the straightforward computation (tolerance 1e-5)."""
+
+import pytest
+import torch as th
+import torch.nn.functional as F
+
+from sb3_tdmpc_pc2.layers import EnsembleMLP, mish
+from sb3_tdmpc_pc2.math import simnorm, two_hot_inv
+from sb3_tdmpc_pc2.planner import PlannerConfig, estimate_value, estimate_value_fast, plan
+from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
+
+TOL = dict(atol=1e-5, rtol=1e-5)
+
+
+@pytest.fixture
+def world_model():
+    th.manual_seed(0)
+    model = WorldModel(7, 3, resolve_model_size(1, latent_dim=32, mlp_dim=48, enc_dim=40, num_q=4)).eval()
+    with th.no_grad():  # non-trivial reward and Q heads
+        model.reward[-1].weight.normal_(0, 0.3)
+        for weight in model.q_ensemble.weights:
+            weight.normal_(0, 0.3)
+    return model
+
+
+def test_mish_forward_and_backward_equal_torch():
+    x = (th.randn(4096) * 8).requires_grad_()
+    reference = x.detach().clone().requires_grad_()
+    mish(x).sum().backward()
+    F.mish(reference).sum().backward()
+    th.testing.assert_close(mish(x.detach()), F.mish(x.detach()), **TOL)
+    th.testing.assert_close(x.grad, reference.grad, **TOL)
+
+
+def test_simnorm_equals_grouped_softmax():
+    x = th.randn(6, 64) * 5
+    th.testing.assert_close(simnorm(x, 8), F.softmax(x.reshape(6, 8, 8), dim=-1).reshape(6, 64), **TOL)
+
+
+def test_ensemble_equals_separate_mlps():
+    th.manual_seed(1)
+    ensemble = EnsembleMLP(3, 10, [16, 16], 5).eval()
+    with th.no_grad():
+        for p in ensemble.parameters():
+            p.normal_(0, 0.5)
+    x = th.randn(2, 7, 10)
+
+    def member(i):
+        h = x
+        for layer in range(3):
+            h = h @ ensemble.weights[layer][i] + ensemble.biases[layer][i, 0]
+            if layer < 2:
+                h = F.layer_norm(h, (16,), ensemble.ln_weights[layer][i, 0], ensemble.ln_biases[layer][i, 0])
+                h = F.mish(h)
+        return h
+
+    plain = th.stack([member(i) for i in range(3)])
+    th.testing.assert_close(ensemble(x), plain, **TOL)
+    heads = th.tensor([2, 0])
+    th.testing.assert_close(ensemble(x, heads), plain[heads], **TOL)
+
+
+def test_rollout_step_equals_dynamics_and_reward(world_model):
+    z, a = th.randn(5, 9, 32).softmax(-1), th.rand(5, 9, 3) * 2 - 1
+    weights = world_model.rollout_weights()
+    next_z, reward = world_model.rollout_step(z, a, weights)
+    th.testing.assert_close(next_z, world_model.next(z, a), **TOL)
+    th.testing.assert_close(reward, world_model.reward_value(z, a), **TOL)
+    # A shared start state: its latent half computed once, broadcast over the action samples.
+    z0 = z[:, :1]
+    next_z, reward = world_model.rollout_step(z0, a, weights, world_model.project_latent(z0, weights))
+    th.testing.assert_close(next_z, world_model.next(z0.expand_as(z), a), **TOL)
+    th.testing.assert_close(reward, world_model.reward_value(z0.expand_as(z), a), **TOL)
+
+
+def test_fast_value_estimate_equals_the_plain_one(world_model):
+    z, actions = th.randn(3, 32).softmax(-1), th.rand(3, 50, 4, 3) * 2 - 1
+    th.manual_seed(2)
+    plain = estimate_value(world_model, z, actions, 0.97)
+    weights = world_model.rollout_weights()
+    th.manual_seed(2)
+    fast = estimate_value_fast(world_model, z, actions, 0.97, weights, world_model.project_latent(z, weights))
+    th.testing.assert_close(fast, plain, **TOL)
+
+
+def test_two_selected_q_heads_equal_all_heads_then_indexed(world_model):
+    z, a = th.randn(11, 32).softmax(-1), th.rand(11, 3) * 2 - 1
+    all_heads = world_model.q_logits(z, a)
+    th.manual_seed(4)
+    q = world_model.q_value(z, a, "avg")
+    th.manual_seed(4)
+    heads = world_model.random_q_heads(2)
+    by_hand = two_hot_inv(all_heads[heads], world_model.bins).mean(0)
+    th.testing.assert_close(q, by_hand, **TOL)
+
+
+def test_batched_planning_equals_planning_each_env_alone(world_model, monkeypatch):
+    # With the random draws replaced by fixed ones per env, batching envs changes nothing.
+    config = PlannerConfig(horizon=3, iterations=3, num_samples=40, num_elites=6, num_pi_trajs=0, discount=0.95)
+    z = th.randn(2, 32).softmax(-1)
+    noise = th.randn(3, 2, 40, 3, 3)
+    calls = {"n": 0}
+
+    def fixed_randn(*shape, **kwargs):
+        out = noise[calls["n"]][: shape[0]] if shape[0] == 2 else noise[calls["n"]][env]
+        calls["n"] += 1
+        return out.reshape(shape)
+
+    monkeypatch.setattr(world_model, "random_q_heads", lambda n=2: th.tensor([0, 1]))
+    monkeypatch.setattr(world_model, "policy", lambda z, eps=None: type(
+        "P", (), {"action": th.tanh(z[..., :3])})())
+    monkeypatch.setattr(th, "randn", fixed_randn)
+    env = None
+    batched = plan(world_model, z, th.zeros(2, 3, 3), config)
+    for env in range(2):
+        calls["n"] = 0
+        single = plan(world_model, z[env : env + 1], th.zeros(1, 3, 3), config)
+        th.testing.assert_close(single.mean[0], batched.mean[env], **TOL)
+        th.testing.assert_close(single.std[0], batched.std[env], **TOL)
