@@ -25,6 +25,7 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer
+from sb3_tdmpc_pc2.compile import maybe_compile
 from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
 from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
@@ -103,7 +104,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
     :param replay_buffer_class: ``PlannerReplayBuffer`` or a subclass
     :param replay_buffer_kwargs: extra keyword arguments of the replay buffer
     :param policy_kwargs: architecture sizes (``latent_dim``, ``mlp_dim``, ``enc_dim``,
-        ``num_enc_layers``, ``num_q``, ``simnorm_dim``), ``use_planner``, ``log_prob_convention``...
+        ``num_enc_layers``, ``num_q``, ``simnorm_dim``), ``use_planner``, ``log_prob_convention``,
+        ``compile`` (``torch.compile`` the planner and losses, eager fallback)...
     :param stats_window_size: window of the rollout statistics
     :param tensorboard_log: tensorboard log folder
     :param verbose: 0 silent, 1 info, 2 debug
@@ -318,6 +320,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             planner=self.planner_config,
             **policy_kwargs,
         ).to(self.device)
+        self._world_model_loss = maybe_compile(world_model_loss, self.policy.compile)
+        self._policy_loss = maybe_compile(policy_loss, self.policy.compile)
         self._convert_train_freq()
         self._pretrained = False
         self._reset_rollout_state()
@@ -429,7 +433,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
         world_model, policy = self.policy.world_model, self.policy
 
-        wm = world_model_loss(
+        wm = self._world_model_loss(
             world_model,
             data.observations,
             data.actions,
@@ -447,7 +451,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         grad_norm = th.nn.utils.clip_grad_norm_(model_params, self.grad_clip_norm)
         policy.model_optimizer.step()
 
-        pi = policy_loss(
+        pi = self._policy_loss(
             world_model,
             wm.latents.detach(),
             data.plan_mean,
@@ -513,6 +517,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_last_plan_mean",
             "_last_plan_std",
             "_plan_std_log",
+            "_world_model_loss",
+            "_policy_loss",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -8,7 +8,7 @@ environment, and no host synchronisation inside the loop (elite choice is sample
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import torch as th
 
@@ -119,7 +119,13 @@ def policy_trajectories(world_model: WorldModel, z: th.Tensor, num_trajs: int, h
 
 
 @th.no_grad()
-def plan(world_model: WorldModel, z: th.Tensor, warm_start: th.Tensor, config: PlannerConfig) -> PlanResult:
+def plan(
+    world_model: WorldModel,
+    z: th.Tensor,
+    warm_start: th.Tensor,
+    config: PlannerConfig,
+    value_fn: Callable[..., th.Tensor] = estimate_value_fast,
+) -> PlanResult:
     """One receding-horizon MPPI step.
 
     :param world_model: the world model (used in evaluation mode by the caller)
@@ -127,6 +133,7 @@ def plan(world_model: WorldModel, z: th.Tensor, warm_start: th.Tensor, config: P
     :param warm_start: the previous step's MPPI mean, (n_envs, horizon, action_dim); zeros at an
         episode start. It is shifted one step (last slot zero) to initialise the mean.
     :param config: planner settings
+    :param value_fn: :func:`estimate_value_fast` or a compiled version of it
     """
     n_envs, horizon, action_dim = warm_start.shape
     num_samples, num_elites, num_pi = config.num_samples, config.num_elites, config.num_pi_trajs
@@ -142,7 +149,7 @@ def plan(world_model: WorldModel, z: th.Tensor, warm_start: th.Tensor, config: P
     for _ in range(config.iterations):
         noise = th.randn(n_envs, num_samples - num_pi, horizon, action_dim, device=z.device, dtype=z.dtype)
         actions[:, num_pi:] = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp_(-1.0, 1.0)
-        value = estimate_value_fast(world_model, z, actions, config.discount, rollout, projected).nan_to_num_(0.0)
+        value = value_fn(world_model, z, actions, config.discount, rollout, projected).nan_to_num_(0.0)
         elite_value, elite_index = value.topk(num_elites, dim=1)
         elite_actions = actions.gather(1, elite_index[:, :, None, None].expand(-1, -1, horizon, action_dim))
         score = th.exp(config.temperature * (elite_value - elite_value.max(1, keepdim=True).values))

@@ -11,7 +11,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_tdmpc_pc2.math import RunningScale
-from sb3_tdmpc_pc2.planner import PlannerConfig, plan
+from sb3_tdmpc_pc2.compile import maybe_compile
+from sb3_tdmpc_pc2.planner import PlannerConfig, estimate_value_fast, plan
 from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
 
 
@@ -59,6 +60,8 @@ class TDMPCPolicy(BasePolicy):
         :func:`sb3_tdmpc_pc2.math.gaussian_log_prob`
     :param scale_tau: Polyak rate of the running Q scale S_q
     :param optimizer_kwargs: extra keyword arguments of the world model's Adam
+    :param compile: ``torch.compile`` the planner's value estimate and the losses (falls back to eager
+        if compilation fails); the first calls then take a while
     """
 
     def __init__(
@@ -83,6 +86,7 @@ class TDMPCPolicy(BasePolicy):
         log_prob_convention: str = "reference",
         scale_tau: float = 0.01,
         optimizer_kwargs: dict[str, Any] | None = None,
+        compile: bool = False,
     ) -> None:
         super().__init__(observation_space, action_space, optimizer_kwargs=optimizer_kwargs, squash_output=True)
         assert isinstance(observation_space, spaces.Box) and isinstance(action_space, spaces.Box)
@@ -101,6 +105,8 @@ class TDMPCPolicy(BasePolicy):
         self.use_planner = use_planner
         self.log_prob_convention = log_prob_convention
         self.scale_tau = scale_tau
+        self.compile = compile
+        self.value_fn = maybe_compile(estimate_value_fast, compile)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -145,6 +151,7 @@ class TDMPCPolicy(BasePolicy):
             use_planner=self.use_planner,
             log_prob_convention=self.log_prob_convention,
             scale_tau=self.scale_tau,
+            compile=self.compile,
             lr_schedule=self._dummy_schedule,
         )
         data.pop("squash_output", None)
@@ -180,7 +187,7 @@ class TDMPCPolicy(BasePolicy):
         elif episode_start is not None:
             keep = 1.0 - th.as_tensor(episode_start, dtype=z.dtype, device=z.device).reshape(n_envs, 1, 1)
             warm_start = warm_start.to(z) * keep
-        result = plan(self.world_model, z, warm_start, self.planner)
+        result = plan(self.world_model, z, warm_start, self.planner, self.value_fn)
         action = result.action
         if not deterministic:
             action = (action + result.std * th.randn_like(action)).clamp_(-1.0, 1.0)

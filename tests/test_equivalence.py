@@ -117,3 +117,25 @@ def test_batched_planning_equals_planning_each_env_alone(world_model, monkeypatc
         single = plan(world_model, z[env : env + 1], th.zeros(1, 3, 3), config)
         th.testing.assert_close(single.mean[0], batched.mean[env], **TOL)
         th.testing.assert_close(single.std[0], batched.std[env], **TOL)
+
+
+def test_compile_flag_falls_back_to_eager_when_compilation_fails(world_model, monkeypatch):
+    from sb3_tdmpc_pc2 import compile as compile_module
+
+    def broken_compile(fn, **kwargs):
+        def run(*args, **kw):
+            raise RuntimeError("no C++ compiler")
+
+        return run
+
+    monkeypatch.setattr(compile_module.th, "compile", broken_compile)
+    value_fn = compile_module.maybe_compile(estimate_value_fast, True)
+    z, actions = th.randn(2, 32).softmax(-1), th.rand(2, 20, 3, 3) * 2 - 1
+    weights = world_model.rollout_weights()
+    projected = world_model.project_latent(z, weights)
+    th.manual_seed(5)
+    with pytest.warns(UserWarning, match="running it eagerly"):
+        fallback = value_fn(world_model, z, actions, 0.9, weights, projected)
+    th.manual_seed(5)
+    th.testing.assert_close(fallback, estimate_value_fast(world_model, z, actions, 0.9, weights, projected))
+    assert compile_module.maybe_compile(estimate_value_fast, False) is estimate_value_fast
