@@ -1,0 +1,123 @@
+"""rl-zoo3 with ``tdmpcpc2`` and ``tdmpc2`` registered, our envs imported and our configs as defaults.
+
+``python -m sb3_tdmpc_pc2.zoo SCRIPT [ARGS]`` runs rl-zoo3's own ``train``, ``enjoy`` or
+``record_video`` script (same flags, same folder layout); only what rl-zoo3 does not know is added:
+
+* ``ALGOS["tdmpcpc2"] = TDMPCPC2`` and ``ALGOS["tdmpc2"] = TDMPC2``;
+* an Optuna sampler for both in ``HYPERPARAMS_SAMPLER`` (``train --optimize``; ``--storage
+  sqlite:///study.db --study-name NAME`` lets several machines share one study);
+* ``train`` reads ``zoo_configs/{algo}.yml`` unless ``--conf-file`` is given.
+
+Examples::
+
+    python -m sb3_tdmpc_pc2.zoo train --algo tdmpcpc2 --env h1hand-run
+    python -m sb3_tdmpc_pc2.zoo enjoy --algo tdmpcpc2 --env h1hand-run -f logs/
+    python -m sb3_tdmpc_pc2.zoo train --algo tdmpcpc2 --env cartpole-swingup --optimize \\
+        --storage sqlite:///tdmpc.db --study-name cartpole --n-trials 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import runpy
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+import envs  # noqa: F401  (registers the Gymnasium IDs)
+from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
+
+#: The folder of our rl-zoo3 hyperparameter files (``{algo}.yml``); ``SB3_TDMPC_ZOO_CONFIGS`` overrides it.
+CONFIG_DIR = Path(os.environ.get("SB3_TDMPC_ZOO_CONFIGS", Path(__file__).resolve().parent.parent / "zoo_configs"))
+SCRIPTS = ("train", "enjoy", "record_video")
+
+
+def sample_tdmpc_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """Optuna search space of TD-M(PC)^2 / TD-MPC2 (rl-zoo3's sampler signature).
+
+    Samples the learning rate, the constraint (``prior_coef``, ``scale_threshold``), the entropy
+    weight, the planning horizon and MPPI population, and the batch size. Elites and policy
+    trajectories scale with the population as in the paper (64 and 24 of 512). Architecture sizes
+    are left to the config, so a tiny config stays tiny.
+    """
+    num_samples = trial.suggest_categorical("num_samples", [128, 256, 512])
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+        "prior_coef": trial.suggest_float("prior_coef", 0.1, 10.0, log=True),
+        "scale_threshold": trial.suggest_float("scale_threshold", 0.5, 5.0, log=True),
+        "entropy_coef": trial.suggest_float("entropy_coef", 1e-5, 1e-3, log=True),
+        "horizon": trial.suggest_categorical("horizon", [3, 5]),
+        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256]),
+        **_population(num_samples),
+    }
+
+
+def _population(num_samples: int) -> dict[str, int]:
+    return {"num_samples": num_samples, "num_elites": max(1, num_samples // 8), "num_pi_trajs": max(1, num_samples * 3 // 64)}
+
+
+def convert_tdmpc_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """Turn a study's stored parameters back into constructor keywords (``train --trial-id``)."""
+    params = dict(sampled_params)
+    if "num_samples" in params:
+        params.update(_population(int(params["num_samples"])))
+    return params
+
+
+def register() -> None:
+    """Register our algorithms and their Optuna sampler into rl-zoo3 (idempotent)."""
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import ALGOS
+
+    for name, algo in {"tdmpcpc2": TDMPCPC2, "tdmpc2": TDMPC2}.items():
+        ALGOS[name] = algo
+        HYPERPARAMS_SAMPLER[name] = sample_tdmpc_params
+        HYPERPARAMS_CONVERTER[name] = convert_tdmpc_params
+
+
+def with_default_config(args: Sequence[str]) -> list[str]:
+    """``args`` of ``train`` with ``--conf-file zoo_configs/{algo}.yml`` appended if none was given."""
+    args = list(args)
+    if any(a in ("-conf", "--conf-file") or a.startswith("--conf-file=") for a in args):
+        return args
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--algo", default="ppo")  # rl-zoo3's default
+    algo = parser.parse_known_args(args)[0].algo
+    config = CONFIG_DIR / f"{algo}.yml"
+    return [*args, "--conf-file", str(config)] if config.is_file() else args
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run an rl-zoo3 script: ``main(["train", "--algo", "tdmpcpc2", "--env", "cartpole-swingup"])``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in SCRIPTS:
+        raise SystemExit(f"usage: python -m sb3_tdmpc_pc2.zoo {{{','.join(SCRIPTS)}}} [rl-zoo3 arguments]")
+    register()
+    script, args = argv[0], argv[1:]
+    if script == "train":
+        from rl_zoo3.train import train as run
+
+        args = with_default_config(args)
+    elif script == "enjoy":
+        from rl_zoo3.enjoy import enjoy as run
+    else:  # rl-zoo3's record_video is a script without a function
+
+        def run() -> None:
+            runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+
+    saved_argv = sys.argv
+    sys.argv = [f"{Path(sys.argv[0]).name} {script}", *args]
+    try:
+        run()
+    finally:
+        sys.argv = saved_argv
+
+
+if __name__ == "__main__":
+    main()
