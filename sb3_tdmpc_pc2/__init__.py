@@ -3,6 +3,7 @@
 import envs as _envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer, TrajectorySamples
+from sb3_tdmpc_pc2.callbacks import ValueBiasCallback
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
 from sb3_tdmpc_pc2.world_model import MODEL_SIZES, WorldModel
@@ -17,5 +18,6 @@ __all__ = [
     "TDMPCPC2",
     "TDMPCPolicy",
     "TrajectorySamples",
+    "ValueBiasCallback",
     "WorldModel",
 ]
