@@ -1,0 +1,159 @@
+"""The rl-zoo3 workflow: our configs, train / enjoy / optimize through rl-zoo3's own scripts."""
+
+import argparse
+import inspect
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import optuna
+import pytest
+import yaml
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.zoo import CONFIG_DIR, main, register, with_default_config
+
+pytest.importorskip("rl_zoo3")
+from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
+from rl_zoo3.utils import ALGOS  # noqa: E402
+
+ENV = "cartpole-balance"  # a DMControl ID: 5-d observations, 1-d actions, 500 steps
+TINY = [
+    "learning_starts:100", "pretrain_steps:10", "batch_size:16", "buffer_size:2000", "num_samples:16",
+    "num_elites:4", "num_pi_trajs:2", "iterations:2", "policy_kwargs:dict(latent_dim=16,mlp_dim=32,enc_dim=32,num_q=2)",
+]
+COMMON = ["--seed", "0", "--num-threads", "1", "--verbose", "0"]
+ALGO_NAMES = ("tdmpcpc2", "tdmpc2", "sac", "ppo")
+H1HAND = [
+    "h1hand-stand", "h1hand-walk", "h1hand-run", "h1hand-reach", "h1hand-hurdle", "h1hand-crawl", "h1hand-maze",
+    "h1hand-sit_simple", "h1hand-sit_hard", "h1hand-balance_simple", "h1hand-balance_hard", "h1hand-stair",
+    "h1hand-slide", "h1hand-pole",
+]
+
+
+def load_config(algo):
+    return yaml.safe_load((CONFIG_DIR / f"{algo}.yml").read_text())
+
+
+def test_configs_cover_every_registered_env():
+    import envs
+
+    for algo in ALGO_NAMES:
+        entries = set(load_config(algo)) - {"default"}
+        assert set(envs.list_envs()) | set(H1HAND) <= entries, algo
+    assert load_config("tdmpcpc2")["h1hand-run"]["n_timesteps"] == 2e6
+    assert load_config("tdmpcpc2")["dog-trot"]["prior_coef"] == 1.0
+    assert load_config("tdmpc2")["dog-trot"]["prior_coef"] == 0.0
+    assert "<<: *default" in (CONFIG_DIR / "sac.yml").read_text()  # entries share one anchor
+
+
+def test_default_config_unless_given():
+    assert with_default_config(["--algo", "sac", "--env", ENV])[-2:] == ["--conf-file", str(CONFIG_DIR / "sac.yml")]
+    assert with_default_config(["--algo", "sac", "-conf", "x.yml"]) == ["--algo", "sac", "-conf", "x.yml"]
+    assert with_default_config(["--algo", "a2c"]) == ["--algo", "a2c"]  # no file of ours: rl-zoo3's default
+    register()
+    assert ALGOS["tdmpcpc2"] is TDMPCPC2 and ALGOS["tdmpc2"] is TDMPC2
+
+
+@pytest.fixture(scope="module")
+def vec_envs():
+    cache = {}
+
+    def get(env_id):
+        if env_id not in cache:
+            cache[env_id] = DummyVecEnv([lambda: gym.make(env_id)])
+        return cache[env_id]
+
+    yield get
+    for env in cache.values():
+        env.close()
+
+
+ENTRIES = [
+    pytest.param(algo, env_id, marks=() if env_id in gym.registry else pytest.mark.skip(
+        reason=f"{env_id} is not registered yet (the h1hand suite is built elsewhere)"), id=f"{algo}-{env_id}")
+    for algo in ALGO_NAMES for env_id in load_config(algo) if env_id != "default"
+]
+
+
+@pytest.mark.parametrize("algo, env_id", ENTRIES)
+def test_every_entry_constructs(algo, env_id, vec_envs, tmp_path):
+    """Each entry goes through rl-zoo3's preprocessing and builds its model (one env per ID, shared)."""
+    register()
+    manager = ExperimentManager(argparse.Namespace(), algo, env_id, str(tmp_path), config=str(CONFIG_DIR / f"{algo}.yml"))
+    hyperparams, _ = manager.read_hyperparameters()
+    hyperparams, *_ = manager._preprocess_hyperparams(hyperparams)
+    model = ALGOS[algo](env=vec_envs(env_id), **hyperparams)
+    demo = env_id == "Pendulum-v1" and algo in ("sac", "ppo")
+    assert model.learning_rate(1.0) == pytest.approx(1e-3 if demo else 3e-4)
+    if algo.startswith("tdmpc"):
+        assert model.policy.size.latent_dim == (128 if env_id == "Pendulum-v1" else 512)  # model_size 1 / 5
+        assert model.prior_coef == (1.0 if algo == "tdmpcpc2" else 0.0)
+
+
+def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
+    logs = tmp_path / "logs"
+    callback = f"callback:[{{'sb3_tdmpc_pc2.callbacks.ValueBiasCallback':dict(eval_freq=250,n_eval_episodes=1,log_path='{tmp_path}')}}]"
+    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "300", "-f", str(logs), "--eval-freq", "250",
+          "--eval-episodes", "1", "--save-freq", "200", *COMMON, "--hyperparams", *TINY, callback])
+    run = logs / "tdmpcpc2" / f"{ENV}_1"
+    for name in [f"{ENV}.zip", "best_model.zip", "evaluations.npz", "rl_model_200_steps.zip", "0.monitor.csv",
+                 f"{ENV}/config.yml", f"{ENV}/args.yml", f"{ENV}/command.txt"]:
+        assert (run / name).is_file(), name
+    config = yaml.load((run / ENV / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(config)["scale_threshold"] == 2.0 and dict(config)["num_samples"] == 16  # ours + the overrides
+    np.testing.assert_array_equal(np.load(run / "evaluations.npz")["timesteps"], [250])
+    np.testing.assert_array_equal(np.load(tmp_path / "value_bias.npz")["timesteps"], [250])
+    model = TDMPCPC2.load(run / f"{ENV}.zip")
+    assert model.num_timesteps == 300 and model.policy.size.latent_dim == 16
+
+    capsys.readouterr()
+    main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "505", "--no-render",
+          "--deterministic", "--num-threads", "1", "--reward-log", str(tmp_path / "enjoy")])
+    assert f"tdmpcpc2/{ENV}_1/{ENV}.zip" in capsys.readouterr().out
+    episodes = (tmp_path / "enjoy" / "0.monitor.csv").read_text().splitlines()[2:]
+    assert len(episodes) == 1 and episodes[0].split(",")[1] == "500"  # one full episode of the loaded agent
+
+
+def test_train_sac_from_our_config_through_the_module_entry_point(tmp_path):
+    logs = tmp_path / "logs"
+    subprocess.run(
+        [sys.executable, "-m", "sb3_tdmpc_pc2.zoo", "train", "--algo", "sac", "--env", ENV, "-n", "300",
+         "-f", str(logs), "--eval-freq", "-1", *COMMON, "--hyperparams", "learning_starts:100", "batch_size:32"],
+        check=True, cwd=Path(__file__).parents[1], capture_output=True,
+    )
+    run = logs / "sac" / f"{ENV}_1"
+    assert (run / f"{ENV}.zip").is_file() and (run / "0.monitor.csv").is_file()
+    config = dict(yaml.load((run / ENV / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
+    assert config["tau"] == 0.005 and config["buffer_size"] == 1_000_000 and config["batch_size"] == 32
+
+
+def test_optimize_two_trials_on_sqlite(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "-n", "250", "-f", str(tmp_path / "logs"),
+          "--optimize", "--n-trials", "2", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots",
+          "--storage", storage, "--study-name", "tiny", "--sampler", "random", "--pruner", "none", *COMMON,
+          "--hyperparams", *TINY])
+    study = optuna.load_study(study_name="tiny", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 2 and all(np.isfinite(t.value) and t.value < 0 for t in complete)
+    assert {"learning_rate", "prior_coef", "scale_threshold", "horizon", "num_samples"} <= set(complete[0].params)
+    report = list((tmp_path / "logs" / "tdmpcpc2").glob("report_Pendulum-v1_*.csv"))
+    assert len(report) == 1
+
+
+def test_sampler_keeps_the_population_consistent():
+    from sb3_tdmpc_pc2.zoo import sample_tdmpc_params
+
+    for trial_number in range(5):
+        trial = optuna.trial.FixedTrial(
+            {"num_samples": [128, 256, 512][trial_number % 3], "learning_rate": 3e-4, "prior_coef": 1.0,
+             "scale_threshold": 2.0, "entropy_coef": 1e-4, "horizon": 3, "batch_size": 256}
+        )
+        params = sample_tdmpc_params(trial, 1, 1, {})
+        assert 1 <= params["num_elites"] <= params["num_samples"] and params["num_pi_trajs"] < params["num_samples"]
+        assert set(params) <= set(inspect.signature(TDMPCPC2).parameters)
+    assert sample_tdmpc_params(optuna.trial.FixedTrial({**trial.params, "num_samples": 512}), 1, 1, {})["num_elites"] == 64
