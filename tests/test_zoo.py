@@ -117,6 +117,15 @@ def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
     episodes = (tmp_path / "enjoy" / "0.monitor.csv").read_text().splitlines()[2:]
     assert len(episodes) == 1 and episodes[0].split(",")[1] == "500"  # one full episode of the loaded agent
 
+    pytest.importorskip("moviepy")
+    from tests.test_envs_dmc import gl_backend_error
+
+    if gl_backend_error() is not None:
+        pytest.skip(gl_backend_error())
+    main(["record_video", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "20", "--deterministic",
+          "-o", str(tmp_path / "video")])
+    assert len(list((tmp_path / "video").glob(f"final-model-tdmpcpc2-{ENV}-step-0-to-step-20.mp4"))) == 1
+
 
 def test_train_sac_from_our_config_through_the_module_entry_point(tmp_path):
     logs = tmp_path / "logs"
