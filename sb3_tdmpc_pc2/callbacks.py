@@ -112,9 +112,10 @@ class ValueBiasCallback(BaseCallback):
             "mean_reward_pi": float(np.mean(returns)),
         }
         if self.n_planner_episodes > 0:
-            metrics["mean_reward"] = float(
-                evaluate_policy(self.model, self.eval_env, self.n_planner_episodes, deterministic=True, warn=False)[0]  # type: ignore[index]
+            mean_reward, _ = evaluate_policy(
+                self.model, self.eval_env, self.n_planner_episodes, deterministic=True, warn=False
             )
+            metrics["mean_reward"] = float(mean_reward)  # type: ignore[arg-type]
         for key, value in metrics.items():
             self.logger.record(f"eval/{key}", value)
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")

@@ -197,18 +197,36 @@ def run(spec: RunSpec) -> None:
 # ---------------------------------------------------------------------------------------------- the grid
 def _execute(run_dir: str) -> str:
     """One attempt of a run, in a fresh Python process; raises if the process does not succeed."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])}
+    python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": python_path}
     with open(Path(run_dir) / "stdout.log", "a") as log:
         code = subprocess.run(
-            [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir], stdout=log, stderr=subprocess.STDOUT, env=env
+            [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
         ).returncode
     if code != 0:
         raise RuntimeError(f"run {run_dir} exited with code {code} (see its stdout.log)")
     return run_dir
 
 
-def run_grid(run_dirs: Sequence[str], backend: str = "ray", address: str | None = None, num_cpus: int | None = None, max_retries: int = 3) -> None:
-    """Run every run folder (each holds its ``spec.json``) to completion, retrying failed attempts."""
+def run_grid(
+    run_dirs: Sequence[str],
+    backend: str = "ray",
+    address: str | None = None,
+    num_cpus: int | None = None,
+    max_retries: int = 3,
+) -> None:
+    """Run every run folder (each holds its ``spec.json``) to completion, retrying failed attempts.
+
+    :param run_dirs: the run folders
+    :param backend: ``"ray"`` (tasks on a local or existing Ray cluster) or ``"local"`` (a thread pool
+        of subprocesses on this machine)
+    :param address: the Ray cluster to join; ``None`` starts a local one
+    :param num_cpus: parallel runs (a local Ray instance or pool); ``None``: all cores
+    :param max_retries: attempts after the first of a run whose process or worker dies
+    """
     if backend == "local":
         def with_retries(run_dir: str) -> str:
             for attempt in range(max_retries + 1):
@@ -266,7 +284,8 @@ def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> dict[str
     n_steps = scores.shape[1]
 
     def aggregate(x: np.ndarray) -> np.ndarray:  # x: (runs, tasks=1, steps)
-        return np.array([metrics.aggregate_iqm(x[..., i]) for i in range(n_steps)] + [metrics.aggregate_mean(x[..., i]) for i in range(n_steps)])
+        iqm = [metrics.aggregate_iqm(x[..., i]) for i in range(n_steps)]
+        return np.array(iqm + [metrics.aggregate_mean(x[..., i]) for i in range(n_steps)])
 
     with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
         warnings.simplefilter("ignore", FutureWarning)
@@ -356,7 +375,9 @@ def report(out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps:
 
 # ---------------------------------------------------------------------------------------------- CLI
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_tdmpc_pc2.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--env", required=True, help="environment ID, e.g. cartpole-swingup")
     parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2", "sac", "ppo"])
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")

@@ -96,7 +96,8 @@ def test_every_entry_constructs(algo, env_id, vec_envs, tmp_path):
 
 def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
     logs = tmp_path / "logs"
-    callback = f"callback:[{{'sb3_tdmpc_pc2.callbacks.ValueBiasCallback':dict(eval_freq=250,n_eval_episodes=1,log_path='{tmp_path}')}}]"
+    value_bias = f"dict(eval_freq=250, n_eval_episodes=1, log_path='{tmp_path}')"
+    callback = f"callback:[{{'sb3_tdmpc_pc2.callbacks.ValueBiasCallback': {value_bias}}}]"
     main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "300", "-f", str(logs), "--eval-freq", "250",
           "--eval-episodes", "1", "--save-freq", "200", *COMMON, "--hyperparams", *TINY, callback])
     run = logs / "tdmpcpc2" / f"{ENV}_1"
