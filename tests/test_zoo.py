@@ -90,7 +90,7 @@ def test_every_entry_constructs(algo, env_id, vec_envs, tmp_path):
     demo = env_id == "Pendulum-v1" and algo in ("sac", "ppo")
     assert model.learning_rate(1.0) == pytest.approx(1e-3 if demo else 3e-4)
     if algo.startswith("tdmpc"):
-        assert model.policy.size.latent_dim == (128 if env_id == "Pendulum-v1" else 512)  # model_size 1 / 5
+        assert model.policy.size.latent_dim == (64 if env_id == "Pendulum-v1" else 512)  # the CPU demo / 5M
         assert model.prior_coef == (1.0 if algo == "tdmpcpc2" else 0.0)
 
 

@@ -150,7 +150,7 @@ h1hand-slide:
 h1hand-pole:
   <<: *default
 
-# === Quick demo on a classic-control task: a small model, few steps ===
+# === A quick CPU demo on a classic-control task (not the paper's settings: a tiny model and planner) ===
 Pendulum-v1:
   <<: *default
   n_timesteps: !!float 1e5

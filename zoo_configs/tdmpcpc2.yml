@@ -153,8 +153,15 @@ h1hand-slide:
 h1hand-pole:
   <<: *default
 
-# === Quick demo on a classic-control task: a small model, few steps ===
+# === A quick CPU demo on a classic-control task (not the paper's settings: a tiny model and planner) ===
 Pendulum-v1:
   <<: *default
-  model_size: 1
-  n_timesteps: 20000
+  n_timesteps: 5000
+  learning_starts: 500
+  pretrain_steps: 200
+  batch_size: 64
+  num_samples: 64
+  num_elites: 8
+  num_pi_trajs: 4
+  iterations: 3
+  policy_kwargs: "dict(latent_dim=64, mlp_dim=128, enc_dim=64, num_q=2)"
