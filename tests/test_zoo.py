@@ -154,6 +154,17 @@ def test_optimize_two_trials_on_sqlite(tmp_path):
     report = list((tmp_path / "logs" / "tdmpcpc2").glob("report_Pendulum-v1_*.csv"))
     assert len(report) == 1
 
+    # Train with a stored trial's parameters (rl-zoo3 converts them back with our converter).
+    population = [arg for arg in TINY if arg.split(":")[0] not in ("num_samples", "num_elites", "num_pi_trajs")]
+    main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "-n", "120", "-f", str(tmp_path / "logs"),
+          "--eval-freq", "-1", "--storage", storage, "--study-name", "tiny", "--trial-id", "1", *COMMON,
+          "--hyperparams", *population])
+    config = dict(yaml.load(next((tmp_path / "logs").glob("tdmpcpc2/Pendulum-v1_*/Pendulum-v1/config.yml")).read_text(),
+                            Loader=yaml.UnsafeLoader))
+    trial = study.trials[1].params
+    assert config["num_samples"] == trial["num_samples"] and config["num_elites"] == trial["num_samples"] // 8
+    assert config["prior_coef"] == pytest.approx(trial["prior_coef"])
+
 
 def test_sampler_keeps_the_population_consistent():
     from sb3_tdmpc_pc2.zoo import sample_tdmpc_params
