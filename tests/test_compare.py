@@ -1,6 +1,7 @@
 """compare: a tiny grid as local Ray tasks, a crashed run that resumes, rliable aggregation and the report."""
 
 import json
+import pickle
 
 import numpy as np
 import pytest
@@ -79,3 +80,25 @@ def test_interval_estimates_are_iqm_and_mean_with_cis():
     assert np.all(iqm_ci[0] <= iqm) and np.all(iqm <= iqm_ci[1]) and np.all(mean_ci[0] <= mean_ci[1])
     for ci in (iqm_ci, mean_ci):  # bootstrap statistics stay within the data, and vary
         assert np.all(ci[0] >= scores.min(0)) and np.all(ci[1] <= scores.max(0)) and np.all(ci[1] > ci[0])
+
+
+def test_local_backend_resumes_ppo_with_its_normalisation(tmp_path):
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    (conf / "ppo.yml").write_text(
+        "Pendulum-v1:\n  policy: MlpPolicy\n  n_timesteps: 256\n  normalize: true\n  n_steps: 64\n  batch_size: 32\n"
+        "  n_epochs: 1\n  policy_kwargs: \"dict(net_arch=[16])\"\n"
+    )
+    out = tmp_path / "out"
+    table = main(["--env", "Pendulum-v1", "--algos", "ppo", "--seeds", "1", "--timesteps", "256", "--eval-freq", "128",
+                  "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf), "--backend", "local",
+                  "--bootstrap-reps", "20", "--fault-at", "ppo:0:200"])
+    run = out / "runs" / "ppo" / "seed_0"
+    info = json.loads((run / "run.json").read_text())
+    assert [a["start_step"] for a in info["attempts"]] == [0, 128] and info["done"]
+    assert {p.name for p in (run / "checkpoint").iterdir()} == {"checkpoint.json", "model_256.zip", "vecnormalize_256.pkl"}
+    with open(run / "checkpoint" / "vecnormalize_256.pkl", "rb") as file:
+        # 256 steps and the first reset of each attempt: the statistics of the first 128 steps carried over
+        assert pickle.load(file).obs_rms.count == pytest.approx(256 + 2, abs=0.01)
+    assert [int(r.split(",")[0]) for r in (run / "evaluations.csv").read_text().splitlines()[1:]] == [128, 256]
+    assert "| ppo | 1 | 256 |" in table and (out / "value_bias.png").exists()
