@@ -90,7 +90,11 @@ def with_default_config(args: Sequence[str]) -> list[str]:
     parser.add_argument("--algo", default="ppo")  # rl-zoo3's default
     algo = parser.parse_known_args(args)[0].algo
     config = CONFIG_DIR / f"{algo}.yml"
-    return [*args, "--conf-file", str(config)] if config.is_file() else args
+    if config.is_file():
+        return [*args, "--conf-file", str(config)]
+    if algo in ("tdmpcpc2", "tdmpc2"):  # rl-zoo3 ships no file for them
+        raise SystemExit(f"No {config}: pass --conf-file, or point SB3_TDMPC_ZOO_CONFIGS at a zoo_configs folder.")
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -50,10 +50,13 @@ def test_configs_cover_every_registered_env():
     assert "<<: *default" in (CONFIG_DIR / "sac.yml").read_text()  # entries share one anchor
 
 
-def test_default_config_unless_given():
+def test_default_config_unless_given(monkeypatch):
     assert with_default_config(["--algo", "sac", "--env", ENV])[-2:] == ["--conf-file", str(CONFIG_DIR / "sac.yml")]
     assert with_default_config(["--algo", "sac", "-conf", "x.yml"]) == ["--algo", "sac", "-conf", "x.yml"]
     assert with_default_config(["--algo", "a2c"]) == ["--algo", "a2c"]  # no file of ours: rl-zoo3's default
+    monkeypatch.setattr("sb3_tdmpc_pc2.zoo.CONFIG_DIR", Path("/nonexistent"))
+    with pytest.raises(SystemExit, match="SB3_TDMPC_ZOO_CONFIGS"):
+        with_default_config(["--algo=tdmpcpc2"])
     register()
     assert ALGOS["tdmpcpc2"] is TDMPCPC2 and ALGOS["tdmpc2"] is TDMPC2
 
