@@ -1,0 +1,97 @@
+"""The canonical FLOP model against a hand count, and a smoke run of ``python -m sb3_tdmpc_pc2.benchmark``."""
+
+import json
+
+import pytest
+import torch as th
+
+from sb3_tdmpc_pc2 import benchmark, world_model
+from sb3_tdmpc_pc2.flops import NetworkShapes, backward_flops, forward_flops, plan_flops, update_flops
+from sb3_tdmpc_pc2.layers import EnsembleMLP
+from sb3_tdmpc_pc2.planner import PlannerConfig
+from sb3_tdmpc_pc2.world_model import ModelSize, WorldModel
+
+# obs 10, action 3, latent 16, mlp 32, enc 24, 2 encoder layers, 2 Q heads, 5 bins
+TINY = ModelSize(enc_dim=24, mlp_dim=32, latent_dim=16, num_enc_layers=2, num_q=2)
+OBS, ACT, BINS = 10, 3, 5
+# Hand count of the multiply-adds of one row through each network.
+ENC = 10 * 24 + 24 * 16  # 624
+DYN = 19 * 32 + 32 * 32 + 32 * 16  # 2144
+REW = 19 * 32 + 32 * 32 + 32 * 5  # 1792
+PI = 16 * 32 + 32 * 32 + 32 * 6  # 1728
+Q = REW  # same shape as the reward network
+
+
+def test_shapes_match_the_built_model():
+    shapes = NetworkShapes.from_sizes(OBS, ACT, TINY, BINS)
+    assert [sum(i * o for i, o in net) for net in (shapes.encoder, shapes.dynamics, shapes.reward, shapes.pi, shapes.q)] == [
+        ENC, DYN, REW, PI, Q
+    ]
+    for size, (obs, act) in [(TINY, (OBS, ACT)), (world_model.MODEL_SIZES[5], (151, 61))]:
+        model = WorldModel(obs, act, size, num_bins=BINS if size is TINY else 101)
+        weights = sum(m.weight.numel() for m in model.modules() if isinstance(m, th.nn.Linear))
+        weights += sum(w.numel() for w in model.q_ensemble.weights)
+        assert NetworkShapes.from_world_model(model).num_weights == weights
+        assert isinstance(model.q_ensemble, EnsembleMLP)
+
+
+def test_forward_backward_convention():
+    layers = ((4, 8), (8, 2))
+    assert forward_flops(layers, 3) == 3 * 2 * (32 + 16)
+    assert backward_flops(layers, 3) == 2 * forward_flops(layers, 3)
+    assert backward_flops(layers, 3, first_input_grad=False) == 3 * 2 * (32 + 16) + 3 * 2 * 16
+    assert backward_flops(layers, 3, weight_grad=False) == forward_flops(layers, 3)
+
+
+def test_plan_flops_hand_count():
+    shapes = NetworkShapes.from_sizes(OBS, ACT, TINY, BINS)
+    config = PlannerConfig(horizon=3, iterations=6, num_samples=512, num_pi_trajs=24, num_elites=64)
+    per_env = 2 * (ENC + 24 * (3 * PI + 2 * DYN) + 6 * 512 * (3 * (DYN + REW) + PI + 2 * Q))
+    assert plan_flops(shapes, config) == per_env
+    assert plan_flops(shapes, config, n_envs=8) == 8 * per_env
+
+
+def test_update_flops_hand_count():
+    shapes = NetworkShapes.from_sizes(OBS, ACT, TINY, BINS)
+    b, hb = 256, 3 * 256
+    targets = hb * (ENC + PI + 2 * Q)  # no-grad encoder of s_1..s_H, pi and 2 target heads
+    encoder = b * (ENC + ENC + 24 * 16)  # forward, weight grads, input grad of the second layer only
+    rollout = hb * 3 * (DYN + REW)
+    value = 2 * hb * 3 * Q  # every head (num_q = 2 here)
+    policy = hb * (3 * PI - 16 * 32) + 2 * hb * 2 * Q  # pi fwd+bwd (no grad into latents); frozen Q fwd + input grad
+    assert update_flops(shapes, batch_size=b, horizon=3) == 2 * (targets + encoder + rollout + value + policy)
+
+
+TINY_ARGS = ["--quick", "--threads", "1", "--sizes", "1", "--dims", "6x2", "--n-envs", "1", "2", "--batch-size", "8"]
+
+
+@pytest.fixture
+def tiny_preset(monkeypatch):
+    monkeypatch.setitem(world_model.MODEL_SIZES, 1, ModelSize(enc_dim=16, mlp_dim=16, latent_dim=8, num_enc_layers=2, num_q=2))
+    yield
+    th.set_num_threads(1)
+
+
+def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
+    md = tmp_path / "BENCHMARKS.md"
+    md.write_text("# Benchmarks\n\n## DMControl wrapper overhead\n\nkept\n")
+    results = benchmark.main([*TINY_ARGS, "--skip-learn", "--markdown", str(md)])
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    data = json.loads(last)
+    assert data == json.loads(json.dumps(results, sort_keys=True))
+    config = data["configs"]["1M_6x2"]
+    for key in ("plan_ms_n1", "plan_ratio_n1", "plan_ms_n2", "plan_ratio_n2", "update_ms", "update_ratio",
+                "plan_gflop", "update_gflop"):
+        assert config[key] > 0, key
+    for key in ("plan_ms", "plan_ratio", "update_ms", "update_ratio", "matmul_gflops", "peak_rss_mb", "load_average"):
+        assert key in data, key
+    assert data["buffer_bytes_per_step"]["6x2"] == 4 * (6 + 3 * 2 + 1) + 2
+    text = md.read_text()
+    assert text.index(benchmark.SECTION_TITLE) < text.index("## DMControl wrapper overhead") and "kept" in text
+    benchmark.write_markdown(str(md), results, "again")  # regenerates in place, once
+    text = md.read_text()
+    assert text.count(benchmark.MARK_START) == 1 and "again" in text and "kept" in text
+
+
+def test_learn_steps_per_second(tiny_preset):
+    assert benchmark.bench_learn(1, steps=2, device=th.device("cpu"), seed_steps=10, warmup=1) > 0
