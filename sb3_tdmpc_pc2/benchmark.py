@@ -24,7 +24,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -93,19 +93,34 @@ class MatmulProbe:
         return statistics.median(self() for _ in range(repeats))
 
 
-def time_with_probe(fn: Callable[[], Any], probe: MatmulProbe, repeats: int, warmup: int) -> tuple[float, float]:
-    """Median seconds of ``fn`` and median probe throughput (GFLOP/s), probing after every timed run."""
+class Timing(NamedTuple):
+    """Seconds of the timed runs of one figure and the probe throughput beside them."""
+
+    median_s: float
+    best_s: float
+    probe_gflops: float  #: median of the probes after each run
+    cpu_share: float  #: process CPU time / (wall time * threads): about 1 on an idle machine
+
+    def ratio(self, flops: float, best: bool = False) -> float:
+        """Measured time / compute limit, the limit being ``flops`` at the probed throughput."""
+        return (self.best_s if best else self.median_s) * self.probe_gflops * 1e9 / flops
+
+
+def time_with_probe(fn: Callable[[], Any], probe: MatmulProbe, repeats: int, warmup: int) -> Timing:
+    """Time ``fn`` ``repeats`` times after ``warmup`` calls, probing matmul throughput after every timed run."""
     for _ in range(warmup):
         fn()
-    times, gflops = [], []
+    times, cpu, gflops = [], [], []
     for _ in range(repeats):
         _sync(probe.device)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
         _sync(probe.device)
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
         gflops.append(probe())
-    return statistics.median(times), statistics.median(gflops)
+    share = sum(cpu) / (sum(times) * th.get_num_threads()) if probe.device.type == "cpu" else float("nan")
+    return Timing(statistics.median(times), min(times), statistics.median(gflops), share)
 
 
 def _build(obs_dim: int, action_dim: int, model_size: int, device: th.device, batch_size: int) -> TDMPCPC2:
@@ -131,6 +146,19 @@ def _fill(buffer: PlannerReplayBuffer, steps: int, seed: int = 0) -> None:
         obs = next_obs
 
 
+def _figures(name: str, timing: Timing, flops: int) -> dict[str, float]:
+    return {
+        f"{name}_ms": 1e3 * timing.median_s,
+        f"{name}_ms_best": 1e3 * timing.best_s,
+        f"{name}_gflop": flops / 1e9,
+        f"{name}_limit_ms": 1e3 * flops / (timing.probe_gflops * 1e9),
+        f"{name}_ratio": timing.ratio(flops),
+        f"{name}_ratio_best": timing.ratio(flops, best=True),
+        f"{name}_probe_gflops": timing.probe_gflops,
+        f"{name}_cpu_share": timing.cpu_share,
+    }
+
+
 def bench_config(
     model_size: int, obs_dim: int, action_dim: int, n_envs_list: Sequence[int], device: th.device,
     probe: MatmulProbe, repeats: int, warmup: int, batch_size: int,
@@ -148,22 +176,14 @@ def bench_config(
         def act() -> None:
             state["warm"] = policy.act(obs, state["warm"], deterministic=True).warm_start
 
-        seconds, gflops = time_with_probe(act, probe, repeats, warmup)
+        timing = time_with_probe(act, probe, repeats, warmup)
         flops = plan_flops(shapes, config, n_envs)
-        out[f"plan_ms_n{n_envs}"] = 1e3 * seconds
-        out[f"plan_ms_per_action_n{n_envs}"] = 1e3 * seconds / n_envs
-        out[f"plan_gflop_n{n_envs}"] = flops / 1e9
-        out[f"plan_limit_ms_n{n_envs}"] = 1e3 * flops / (gflops * 1e9)
-        out[f"plan_ratio_n{n_envs}"] = seconds * gflops * 1e9 / flops
-        out[f"plan_probe_gflops_n{n_envs}"] = gflops
+        out.update({f"{name}_n{n_envs}": value for name, value in _figures("plan", timing, flops).items()})
+        out[f"plan_ms_per_action_n{n_envs}"] = 1e3 * timing.median_s / n_envs
     _fill(model.replay_buffer, max(2 * batch_size, 600))
     policy.set_training_mode(True)
-    seconds, gflops = time_with_probe(lambda: model._update(batch_size), probe, repeats, warmup)
-    flops = update_flops(shapes, batch_size, config.horizon)
-    out.update(
-        update_ms=1e3 * seconds, update_gflop=flops / 1e9, update_limit_ms=1e3 * flops / (gflops * 1e9),
-        update_ratio=seconds * gflops * 1e9 / flops, update_probe_gflops=gflops,
-    )
+    timing = time_with_probe(lambda: model._update(batch_size), probe, repeats, warmup)
+    out.update(_figures("update", timing, update_flops(shapes, batch_size, config.horizon)))
     out["plan_gflop"] = out.get("plan_gflop_n1", float("nan"))
     return out
 
@@ -269,9 +289,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             configs[key] = figures
             plans = "  ".join(
                 f"plan n{n}: {figures[f'plan_ms_n{n}']:.1f} ms ({figures[f'plan_ms_per_action_n{n}']:.1f} ms/action, "
-                f"{figures[f'plan_ratio_n{n}']:.2f}x)" for n in args.n_envs
+                f"{figures[f'plan_ratio_n{n}']:.2f}x, best {figures[f'plan_ratio_best_n{n}']:.2f}x)" for n in args.n_envs
             )
-            print(f"{key:>12}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x)")
+            print(f"{key:>12}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x, "
+                  f"best {figures['update_ratio_best']:.2f}x; CPU share {figures['update_cpu_share']:.2f})")
     learn: dict[str, float] = {}
     if not args.skip_learn:
         for size in args.sizes:
@@ -308,14 +329,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def markdown_section(results: dict[str, Any], command: str) -> str:
     """The generated part of the BENCHMARKS.md section (between the markers)."""
     n_envs = sorted({int(k.rsplit("_n", 1)[1]) for c in results["configs"].values() for k in c if k.startswith("plan_ms_n")})
-    head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs], *[f"plan n={n} ratio" for n in n_envs],
-            "update ms", "update ratio", "plan GFLOP (n=1)", "update GFLOP"]
+    head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs], *[f"plan n={n} ratio (best run)" for n in n_envs],
+            "update ms", "update ratio (best run)", "plan GFLOP (n=1)", "update GFLOP", "CPU share (update)"]
     rows = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
     for key, c in results["configs"].items():
         cells = [f"`{key}`"]
         cells += [f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" for n in n_envs]
-        cells += [f"{c[f'plan_ratio_n{n}']:.2f}×" for n in n_envs]
-        cells += [f"{c['update_ms']:.0f}", f"{c['update_ratio']:.2f}×", f"{c['plan_gflop']:.1f}", f"{c['update_gflop']:.1f}"]
+        cells += [f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×)" for n in n_envs]
+        cells += [f"{c['update_ms']:.0f}", f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×)"]
+        cells += [f"{c['plan_gflop']:.1f}", f"{c['update_gflop']:.1f}", f"{c['update_cpu_share']:.2f}"]
         rows.append("| " + " | ".join(cells) + " |")
     load = results["load_average"]
     lines = [
