@@ -68,28 +68,39 @@ def _sync(device: th.device) -> None:
 
 
 class MatmulProbe:
-    """Dense fp32 matmul throughput on ``device``: one pass over :data:`PROBE_SHAPES`, in GFLOP/s."""
+    """Dense fp32 matmul throughput on ``device`` in GFLOP/s: ``passes`` passes over :data:`PROBE_SHAPES`.
 
-    def __init__(self, device: th.device) -> None:
-        self.device = device
+    ``measure`` raises ``passes`` until one probe lasts at least ``min_seconds`` (fast devices).
+    """
+
+    def __init__(self, device: th.device, min_seconds: float = 0.02) -> None:
+        self.device, self.min_seconds, self.passes = device, min_seconds, 1
         gen = th.Generator(device="cpu").manual_seed(0)
-        self.operands = [(th.randn(m, k, generator=gen).to(device), th.randn(k, n, generator=gen).to(device)) for m, k, n in PROBE_SHAPES]
+        self.operands = [
+            (th.randn(m, k, generator=gen).to(device), th.randn(k, n, generator=gen).to(device))
+            for m, k, n in PROBE_SHAPES
+        ]
         self.flops = sum(2 * m * k * n for m, k, n in PROBE_SHAPES)
         self.samples: list[float] = []  # every probe of the run, GFLOP/s
 
-    def __call__(self) -> float:
+    def __call__(self, record: bool = True) -> float:
         _sync(self.device)
         start = time.perf_counter()
-        for a, b in self.operands:
-            a @ b
+        for _ in range(self.passes):
+            for a, b in self.operands:
+                a @ b
         _sync(self.device)
-        gflops = self.flops / (time.perf_counter() - start) / 1e9
-        self.samples.append(gflops)
+        gflops = self.passes * self.flops / (time.perf_counter() - start) / 1e9
+        if record:
+            self.samples.append(gflops)
         return gflops
 
     def measure(self, repeats: int, warmup: int = 2) -> float:
+        """Calibrate ``passes``, then the median of ``repeats`` probes."""
         for _ in range(warmup):
-            self()
+            self(record=False)
+        while self.passes * self.flops / (self(record=False) * 1e9) < self.min_seconds and self.passes < 2**16:
+            self.passes *= 2
         return statistics.median(self() for _ in range(repeats))
 
 
@@ -322,6 +333,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         results.update(plan_ms=headline["plan_ms_n1"], plan_ratio=headline["plan_ratio_n1"])
     if headline is not None:
         results.update(update_ms=headline["update_ms"], update_ratio=headline["update_ratio"])
+    if device.type == "cuda":
+        results["peak_gpu_mb"] = th.cuda.max_memory_allocated(device) / 2**20
     print(f"peak RSS {results['peak_rss_mb']:.0f} MB; load average after {load_after[0]:.2f}")
     return results
 
@@ -371,6 +384,17 @@ def write_markdown(path: str, results: dict[str, Any], command: str) -> None:
         f.write(text)
 
 
+def _json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats as ``None`` (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     results = run(args)
@@ -378,7 +402,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     results["command"] = command.strip()
     if args.markdown:
         write_markdown(args.markdown, results, results["command"])
-    print(json.dumps(results, sort_keys=True))
+    print(json.dumps(_json_safe(results), sort_keys=True, allow_nan=False))
     return results
 
 
