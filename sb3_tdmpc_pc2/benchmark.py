@@ -343,14 +343,16 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
     """The generated part of the BENCHMARKS.md section (between the markers)."""
     n_envs = sorted({int(k.rsplit("_n", 1)[1]) for c in results["configs"].values() for k in c if k.startswith("plan_ms_n")})
     head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs], *[f"plan n={n} ratio (best run)" for n in n_envs],
-            "update ms", "update ratio (best run)", "plan GFLOP (n=1)", "update GFLOP", "CPU share (update)"]
+            "update ms", "update ratio (best run)", "plan GFLOP (n=1)", "update GFLOP",
+            f"CPU share (plan {', '.join(f'n={n}' for n in n_envs)}; update)"]
     rows = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
     for key, c in results["configs"].items():
         cells = [f"`{key}`"]
         cells += [f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" for n in n_envs]
         cells += [f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×)" for n in n_envs]
         cells += [f"{c['update_ms']:.0f}", f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×)"]
-        cells += [f"{c['plan_gflop']:.1f}", f"{c['update_gflop']:.1f}", f"{c['update_cpu_share']:.2f}"]
+        shares = ", ".join(f"{c[f'plan_cpu_share_n{n}']:.2f}" for n in n_envs)
+        cells += [f"{c['plan_gflop']:.1f}", f"{c['update_gflop']:.1f}", f"{shares}; {c['update_cpu_share']:.2f}"]
         rows.append("| " + " | ".join(cells) + " |")
     load = results["load_average"]
     lines = [
