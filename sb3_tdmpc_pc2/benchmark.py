@@ -41,6 +41,8 @@ SECTION_TITLE = "## Planner and update (python -m sb3_tdmpc_pc2.benchmark)"
 #: (rows, in, out) of the matmuls that probe throughput: the planner's and the update's typical shapes
 PROBE_SHAPES = ((512, 512, 512), (768, 573, 512), (4096, 512, 512))
 LEARN_ENV = "cartpole-swingup"
+#: the paper's memory figure for a 1M-step h1hand buffer
+BUFFER_LIMIT_BYTES = 1.4e9
 
 
 class SyntheticEnv(gym.Env):
@@ -300,7 +302,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             configs[key] = figures
             plans = "  ".join(
                 f"plan n{n}: {figures[f'plan_ms_n{n}']:.1f} ms ({figures[f'plan_ms_per_action_n{n}']:.1f} ms/action, "
-                f"{figures[f'plan_ratio_n{n}']:.2f}x, best {figures[f'plan_ratio_best_n{n}']:.2f}x)" for n in args.n_envs
+                f"{figures[f'plan_ratio_n{n}']:.2f}x, best {figures[f'plan_ratio_best_n{n}']:.2f}x)"
+                for n in args.n_envs
             )
             print(f"{key:>12}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x, "
                   f"best {figures['update_ratio_best']:.2f}x; CPU share {figures['update_cpu_share']:.2f})")
@@ -311,7 +314,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             print(f"learn {size}M {LEARN_ENV}: {rate:.2f} env steps/s")
     buffers = {f"{o}x{a}": buffer_bytes_per_step(o, a) for o, a in args.dims}
     for dims, nbytes in buffers.items():
-        print(f"buffer {dims}: {nbytes:.0f} bytes/step, {nbytes * 1e6 / 1e9:.3f} GB per 1M steps")
+        within = "within" if nbytes * 1e6 <= BUFFER_LIMIT_BYTES else "OVER"
+        print(f"buffer {dims}: {nbytes:.0f} bytes/step, {nbytes * 1e6 / 1e9:.3f} GB per 1M steps ({within} 1.4 GB)")
     load_after = os.getloadavg()
     results: dict[str, Any] = {
         "device": str(device),
@@ -326,6 +330,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "peak_rss_mb": peak_rss_mb(),
         "buffer_bytes_per_step": buffers,
         "buffer_gb_1m_steps": {k: v * 1e6 / 1e9 for k, v in buffers.items()},
+        "buffer_1m_within_1p4gb": {k: v * 1e6 <= BUFFER_LIMIT_BYTES for k, v in buffers.items()},
         "load_average": [round(x, 2) for x in (*load_before, *load_after)],
     }
     headline = configs.get("5M_151x61") or next(iter(configs.values()), None)
@@ -341,8 +346,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def markdown_section(results: dict[str, Any], command: str) -> str:
     """The generated part of the BENCHMARKS.md section (between the markers)."""
-    n_envs = sorted({int(k.rsplit("_n", 1)[1]) for c in results["configs"].values() for k in c if k.startswith("plan_ms_n")})
-    head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs], *[f"plan n={n} ratio (best run)" for n in n_envs],
+    configs = results["configs"].values()
+    n_envs = sorted({int(k.rsplit("_n", 1)[1]) for c in configs for k in c if k.startswith("plan_ms_n")})
+    head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs],
+            *[f"plan n={n} ratio (best run)" for n in n_envs],
             "update ms", "update ratio (best run)", "plan GFLOP (n=1)", "update GFLOP",
             f"CPU share (plan {', '.join(f'n={n}' for n in n_envs)}; update)"]
     rows = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
@@ -364,9 +371,12 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
         f"{results['matmul_gflops_run_median']:.0f} GFLOP/s).", "", *rows, "",
     ]
     for key, rate in results["learn_steps_per_s"].items():
-        lines.append(f"- `learn` on {key}: {rate:.2f} env steps/s (planning + one update per step, after the seed phase)")
+        lines.append(f"- `learn` on {key}: {rate:.2f} env steps/s (planning + one update per step, "
+                     "after the seed phase)")
     for dims, nbytes in results["buffer_bytes_per_step"].items():
-        lines.append(f"- replay buffer {dims}: {nbytes:.0f} bytes per stored step, {nbytes * 1e6 / 1e9:.3f} GB per 1M steps")
+        within = "within" if nbytes * 1e6 <= BUFFER_LIMIT_BYTES else "over"
+        lines.append(f"- replay buffer {dims}: {nbytes:.0f} bytes per stored step, {nbytes * 1e6 / 1e9:.3f} GB per 1M "
+                     f"steps ({within} the paper's 1.4 GB)")
     lines.append(f"- peak RSS of the benchmark process: {results['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)
 

@@ -24,9 +24,8 @@ Q = REW  # same shape as the reward network
 
 def test_shapes_match_the_built_model():
     shapes = NetworkShapes.from_sizes(OBS, ACT, TINY, BINS)
-    assert [sum(i * o for i, o in net) for net in (shapes.encoder, shapes.dynamics, shapes.reward, shapes.pi, shapes.q)] == [
-        ENC, DYN, REW, PI, Q
-    ]
+    nets = (shapes.encoder, shapes.dynamics, shapes.reward, shapes.pi, shapes.q)
+    assert [sum(i * o for i, o in net) for net in nets] == [ENC, DYN, REW, PI, Q]
     for size, (obs, act) in [(TINY, (OBS, ACT)), (world_model.MODEL_SIZES[5], (151, 61))]:
         model = WorldModel(obs, act, size, num_bins=BINS if size is TINY else 101)
         weights = sum(m.weight.numel() for m in model.modules() if isinstance(m, th.nn.Linear))
@@ -67,7 +66,8 @@ TINY_ARGS = ["--quick", "--threads", "1", "--sizes", "1", "--dims", "6x2", "--n-
 
 @pytest.fixture
 def tiny_preset(monkeypatch):
-    monkeypatch.setitem(world_model.MODEL_SIZES, 1, ModelSize(enc_dim=16, mlp_dim=16, latent_dim=8, num_enc_layers=2, num_q=2))
+    tiny = ModelSize(enc_dim=16, mlp_dim=16, latent_dim=8, num_enc_layers=2, num_q=2)
+    monkeypatch.setitem(world_model.MODEL_SIZES, 1, tiny)
     yield
     th.set_num_threads(1)
 
@@ -86,6 +86,7 @@ def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
     for key in ("plan_ms", "plan_ratio", "update_ms", "update_ratio", "matmul_gflops", "peak_rss_mb", "load_average"):
         assert key in data, key
     assert data["buffer_bytes_per_step"]["6x2"] == 4 * (6 + 3 * 2 + 1) + 2
+    assert data["buffer_1m_within_1p4gb"]["6x2"]
     text = md.read_text()
     assert text.index(benchmark.SECTION_TITLE) < text.index("## DMControl wrapper overhead") and "kept" in text
     benchmark.write_markdown(str(md), results, "again")  # regenerates in place, once
@@ -95,3 +96,8 @@ def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
 
 def test_learn_steps_per_second(tiny_preset):
     assert benchmark.bench_learn(1, steps=2, device=th.device("cpu"), seed_steps=10, warmup=1) > 0
+
+
+def test_h1hand_buffer_fits_the_papers_figure():
+    nbytes = benchmark.buffer_bytes_per_step(151, 61)
+    assert nbytes == 4 * (151 + 3 * 61 + 1) + 2 and nbytes * 1e6 <= benchmark.BUFFER_LIMIT_BYTES
