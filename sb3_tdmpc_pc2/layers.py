@@ -19,20 +19,21 @@ def _mish_ratio(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
 
 
 class _MishFunction(th.autograd.Function):
-    """Mish from a single exp, with a hand-written backward (``aten::mish`` is ~3x slower on CPU)."""
+    """Mish from a single exp, with its derivative formed in the forward pass (``aten::mish`` is ~3x
+    slower on CPU, and saving the derivative makes the backward a single multiply)."""
 
     @staticmethod
     def forward(ctx, x: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        ratio, _ = _mish_ratio(x)
-        ctx.save_for_backward(x)
-        return ratio.mul_(x)
+        t, e = _mish_ratio(x)
+        # d/dx x tanh(sp(x)) = t + x (1 - t^2) sigmoid(x), sigmoid(x) = e / (1 + e)
+        derivative = (1.0 - t * t).mul_(x).mul_(e.div_(e + 1.0)).add_(t)
+        ctx.save_for_backward(derivative)
+        return t.mul_(x)
 
     @staticmethod
     def backward(ctx, grad: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        (x,) = ctx.saved_tensors
-        t, e = _mish_ratio(x)
-        # d/dx x tanh(sp(x)) = t + x (1 - t^2) sigmoid(x)
-        return grad * (t + x * (1.0 - t * t) * (e / (1.0 + e)))
+        (derivative,) = ctx.saved_tensors
+        return grad * derivative
 
 
 def mish(x: th.Tensor) -> th.Tensor:
@@ -105,8 +106,9 @@ class EnsembleMLP(nn.Module):
     parameters and evaluated with batched matrix multiplies: no Python loop over members.
 
     All members read the same input, so the first layer is a single matmul against the members'
-    concatenated weights; later layers are one ``baddbmm`` each. ``forward(x, members=idx)`` evaluates
-    only the selected members (an index tensor, so no host synchronisation).
+    concatenated weights (stored as ``(in, members, out)`` so that concatenating is a free view); later
+    layers, stored ``(members, in, out)``, are one ``baddbmm`` each. ``forward(x, members=idx)``
+    evaluates only the selected members (an index tensor, so no host synchronisation).
     """
 
     def __init__(self, num_members: int, in_dim: int, hidden_dims: list[int], out_dim: int, dropout: float = 0.0):
@@ -115,7 +117,8 @@ class EnsembleMLP(nn.Module):
         dims = [in_dim, *hidden_dims, out_dim]
         self.dims = dims
         self.weights = nn.ParameterList(
-            [nn.Parameter(th.empty(num_members, dims[i], dims[i + 1])) for i in range(len(dims) - 1)]
+            [nn.Parameter(th.empty(dims[0], num_members, dims[1]))]
+            + [nn.Parameter(th.empty(num_members, dims[i], dims[i + 1])) for i in range(1, len(dims) - 1)]
         )
         self.biases = nn.ParameterList(
             [nn.Parameter(th.zeros(num_members, 1, dims[i + 1])) for i in range(len(dims) - 1)]
@@ -123,9 +126,13 @@ class EnsembleMLP(nn.Module):
         self.ln_weights = nn.ParameterList([nn.Parameter(th.ones(num_members, 1, d)) for d in hidden_dims])
         self.ln_biases = nn.ParameterList([nn.Parameter(th.zeros(num_members, 1, d)) for d in hidden_dims])
         self.dropout = dropout
-        for weight in self.weights:  # default nn.Linear-like init; init_weights() applies TD-MPC2's
-            bound = 1.0 / math.sqrt(weight.shape[1])
+        for i, weight in enumerate(self.weights):  # nn.Linear-like init; init_weights() applies TD-MPC2's
+            bound = 1.0 / math.sqrt(dims[i])
             nn.init.uniform_(weight, -bound, bound)
+
+    def member_weight(self, layer: int, member: int) -> th.Tensor:
+        """The ``(in, out)`` weight of one member's layer."""
+        return self.weights[layer][:, member] if layer == 0 else self.weights[layer][member]
 
     def zero_output_layer(self) -> None:
         with th.no_grad():
@@ -143,21 +150,21 @@ class EnsembleMLP(nn.Module):
         lead = x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])
 
-        def param(p: th.Tensor) -> th.Tensor:
-            p = p if members is None else p.index_select(0, members)
+        def param(p: th.Tensor, dim: int = 0) -> th.Tensor:
+            p = p if members is None else p.index_select(dim, members)
             return p.detach() if detach_params else p
 
-        w0, b0 = param(self.weights[0]), param(self.biases[0])
-        n = w0.shape[0]
+        w0, b0 = param(self.weights[0], dim=1), param(self.biases[0])
+        n = w0.shape[1]
         # (N, in) @ (in, n * out) -> (n, N, out)
-        h = (x @ w0.permute(1, 0, 2).reshape(x.shape[-1], -1)).reshape(x.shape[0], n, -1).transpose(0, 1) + b0
+        h = (x @ w0.reshape(x.shape[-1], -1)).reshape(x.shape[0], n, -1).transpose(0, 1) + b0
         for i in range(len(self.weights)):
             if i > 0:
                 h = th.baddbmm(param(self.biases[i]), h, param(self.weights[i]))
             if i < len(self.ln_weights):
                 if i == 0 and self.dropout > 0 and self.training:
                     h = F.dropout(h, self.dropout, training=True)
-                h = F.layer_norm(h, h.shape[-1:]) * param(self.ln_weights[i]) + param(self.ln_biases[i])
+                h = th.addcmul(param(self.ln_biases[i]), F.layer_norm(h, h.shape[-1:]), param(self.ln_weights[i]))
                 h = mish(h)
         return h.reshape(n, *lead, h.shape[-1])
 

@@ -48,7 +48,7 @@ def test_ensemble_equals_separate_mlps():
     def member(i):
         h = x
         for layer in range(3):
-            h = h @ ensemble.weights[layer][i] + ensemble.biases[layer][i, 0]
+            h = h @ ensemble.member_weight(layer, i) + ensemble.biases[layer][i, 0]
             if layer < 2:
                 h = F.layer_norm(h, (16,), ensemble.ln_weights[layer][i, 0], ensemble.ln_biases[layer][i, 0])
                 h = F.mish(h)
