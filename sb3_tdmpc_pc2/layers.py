@@ -11,11 +11,16 @@ from torch import nn
 from sb3_tdmpc_pc2.math import SimNorm, simnorm
 
 
-def _mish_ratio(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """``tanh(softplus(x)) = n / (n + 2)`` with ``n = e^x (e^x + 2)``, and ``e^x`` (clamped: the ratio is 1 there)."""
-    e = th.exp(x.clamp(max=20.0))
-    n = e * (e + 2.0)
-    return n / (n + 2.0), e
+# With e = exp(x) and r = 1 / ((e + 1)^2 + 1):  tanh(softplus(x)) = 1 - 2 r,  so  mish(x) = x - 2 x r,
+# and  d mish / dx = 1 - 2 r + 4 x e (e + 1) r^2.  One exp, a few in-place passes, no overflow: the
+# clamp at 20 leaves r = 0 there, where tanh(softplus(x)) = 1 in float32 anyway.
+
+
+def _mish_parts(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """``(e, r)`` of the identity above."""
+    e = x.clamp(max=20.0).exp_()
+    r = (e + 1.0).square_().add_(1.0).reciprocal_()
+    return e, r
 
 
 class _MishFunction(th.autograd.Function):
@@ -24,11 +29,12 @@ class _MishFunction(th.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        t, e = _mish_ratio(x)
-        # d/dx x tanh(sp(x)) = t + x (1 - t^2) sigmoid(x), sigmoid(x) = e / (1 + e)
-        derivative = (1.0 - t * t).mul_(x).mul_(e.div_(e + 1.0)).add_(t)
+        e, r = _mish_parts(x)
+        out = th.addcmul(x, x, r, value=-2.0)
+        derivative = e.add_(e.square()).mul_(r).mul_(r).mul_(x)  # x e (e + 1) r^2
+        derivative = derivative.mul_(4.0).add_(r.mul_(-2.0).add_(1.0))
         ctx.save_for_backward(derivative)
-        return t.mul_(x)
+        return out
 
     @staticmethod
     def backward(ctx, grad: th.Tensor) -> th.Tensor:  # type: ignore[override]
@@ -40,9 +46,8 @@ def mish(x: th.Tensor) -> th.Tensor:
     """``x * tanh(softplus(x))``, equal to ``F.mish`` within float rounding, faster on CPU."""
     if th.is_grad_enabled() and x.requires_grad:
         return _MishFunction.apply(x)
-    e = th.exp(x.clamp(max=20.0))
-    n = e.mul_(e + 2.0)
-    return n.div_(n + 2.0).mul_(x)
+    _, r = _mish_parts(x)
+    return th.addcmul(x, x, r, value=-2.0)
 
 
 class Mish(nn.Module):

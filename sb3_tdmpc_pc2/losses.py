@@ -86,7 +86,7 @@ def world_model_loss(
     reward_ce = soft_cross_entropy(world_model.reward_logits(zs, actions), rewards, *bins).mean(dim=(1, 2))
     reward_loss = (weights * reward_ce).mean()
     q_logits = world_model.q_logits(zs, actions)  # (num_q, H, B, bins)
-    value_ce = soft_cross_entropy(q_logits, targets.unsqueeze(0).expand(q_logits.shape[0], -1, -1, -1), *bins)
+    value_ce = soft_cross_entropy(q_logits, targets, *bins)  # one two-hot target, broadcast over the heads
     value_loss = (weights * value_ce.mean(dim=(2, 3))).sum(0).mean() / q_logits.shape[0]
 
     total = consistency_coef * consistency_loss + reward_coef * reward_loss + value_coef * value_loss

@@ -56,7 +56,8 @@ def two_hot_inv(logits: th.Tensor, bins: th.Tensor) -> th.Tensor:
 
 
 def soft_cross_entropy(logits: th.Tensor, target: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
-    """Cross-entropy between predicted logits and the two-hot encoding of scalar targets, shape ``(..., 1)``."""
+    """Cross-entropy between predicted logits and the two-hot encoding of scalar targets, shape ``(..., 1)``
+    (targets broadcast against the logits' leading dimensions)."""
     target_probs = two_hot(target, num_bins, vmin, vmax)
     return -(target_probs * F.log_softmax(logits, dim=-1)).sum(-1, keepdim=True)
 
