@@ -46,7 +46,8 @@ def mish(x: th.Tensor) -> th.Tensor:
     """``x * tanh(softplus(x))``, equal to ``F.mish`` within float rounding, faster on CPU."""
     if th.is_grad_enabled() and x.requires_grad:
         return _MishFunction.apply(x)
-    _, r = _mish_parts(x)
+    # No clamp needed here: an overflow to inf gives r = 0, i.e. mish(x) = x, as it should.
+    r = th.exp(x).add_(1.0).square_().add_(1.0).reciprocal_()
     return th.addcmul(x, x, r, value=-2.0)
 
 

@@ -66,15 +66,15 @@ def estimate_value(world_model: WorldModel, z: th.Tensor, actions: th.Tensor, di
     ``sum_t discount^t R(z_t, a_t) + discount^H Q_avg(z_H, pi(z_H))``, computed plainly.
 
     :param z: start latents, (n_envs, latent_dim)
-    :param actions: (n_envs, n_samples, horizon, action_dim)
+    :param actions: time-major, (horizon, n_envs, n_samples, action_dim)
     :return: values, (n_envs, n_samples)
     """
-    n_envs, n_samples, horizon, _ = actions.shape
+    horizon, n_envs, n_samples, _ = actions.shape
     z_t = z.unsqueeze(1).expand(n_envs, n_samples, z.shape[-1])
     value = th.zeros(n_envs, n_samples, 1, device=z.device, dtype=z.dtype)
     weight = 1.0
     for t in range(horizon):
-        a_t = actions[:, :, t]
+        a_t = actions[t]
         value = value + weight * world_model.reward_value(z_t, a_t)
         z_t = world_model.next(z_t, a_t)
         weight *= discount
@@ -94,12 +94,12 @@ def estimate_value_fast(
     """:func:`estimate_value` with the shared start state's first-layer half precomputed (``projected``,
     from :meth:`WorldModel.project_latent`, (n_envs, 2 * mlp_dim)) and dynamics and reward sharing one
     matmul per step. Same values, same random draws."""
-    n_envs, n_samples, horizon, _ = actions.shape
+    horizon, n_envs, n_samples, _ = actions.shape
     z_t = z.unsqueeze(1)
     value = th.zeros(n_envs, n_samples, 1, device=z.device, dtype=z.dtype)
     weight = 1.0
     for t in range(horizon):
-        z_t, reward = world_model.rollout_step(z_t, actions[:, :, t], weights, projected.unsqueeze(1) if t == 0 else None)
+        z_t, reward = world_model.rollout_step(z_t, actions[t], weights, projected.unsqueeze(1) if t == 0 else None)
         value.add_(reward, alpha=weight)
         weight *= discount
     terminal_action = world_model.policy(z_t).action
@@ -108,14 +108,14 @@ def estimate_value_fast(
 
 
 def policy_trajectories(world_model: WorldModel, z: th.Tensor, num_trajs: int, horizon: int) -> th.Tensor:
-    """Action sequences proposed by rolling the policy prior through the dynamics, (n_envs, num_trajs, H, A)."""
+    """Action sequences proposed by rolling the policy prior through the dynamics, (H, n_envs, num_trajs, A)."""
     z_t = z.unsqueeze(1).expand(z.shape[0], num_trajs, z.shape[-1])
     actions = []
     for t in range(horizon):
         actions.append(world_model.policy(z_t).action)
         if t < horizon - 1:
             z_t = world_model.next(z_t, actions[-1])
-    return th.stack(actions, dim=2)
+    return th.stack(actions)
 
 
 @th.no_grad()
@@ -137,29 +137,30 @@ def plan(
     """
     n_envs, horizon, action_dim = warm_start.shape
     num_samples, num_elites, num_pi = config.num_samples, config.num_elites, config.num_pi_trajs
-    actions = z.new_empty(n_envs, num_samples, horizon, action_dim)
+    # Time-major samples, (H, n_envs, num_samples, A): each step's actions are contiguous.
+    actions = z.new_empty(horizon, n_envs, num_samples, action_dim)
     if num_pi > 0:
-        actions[:, :num_pi] = policy_trajectories(world_model, z, num_pi, horizon)
-    mean = th.zeros_like(warm_start)
-    mean[:, :-1] = warm_start[:, 1:]
-    std = th.full_like(warm_start, config.max_std)
+        actions[:, :, :num_pi] = policy_trajectories(world_model, z, num_pi, horizon)
+    mean = th.zeros(horizon, n_envs, action_dim, device=z.device, dtype=z.dtype)
+    mean[:-1] = warm_start.transpose(0, 1)[1:]
+    std = th.full_like(mean, config.max_std)
     rollout = world_model.rollout_weights()
     projected = world_model.project_latent(z, rollout)
 
     for _ in range(config.iterations):
-        noise = th.randn(n_envs, num_samples - num_pi, horizon, action_dim, device=z.device, dtype=z.dtype)
-        actions[:, num_pi:] = (mean.unsqueeze(1) + std.unsqueeze(1) * noise).clamp_(-1.0, 1.0)
+        noise = th.randn(horizon, n_envs, num_samples - num_pi, action_dim, device=z.device, dtype=z.dtype)
+        th.addcmul(mean.unsqueeze(2), std.unsqueeze(2), noise, out=actions[:, :, num_pi:]).clamp_(-1.0, 1.0)
         value = value_fn(world_model, z, actions, config.discount, rollout, projected).nan_to_num_(0.0)
-        elite_value, elite_index = value.topk(num_elites, dim=1)
-        elite_actions = actions.gather(1, elite_index[:, :, None, None].expand(-1, -1, horizon, action_dim))
+        elite_value, elite_index = value.topk(num_elites, dim=1)  # (n_envs, num_elites)
+        elite_actions = actions.gather(2, elite_index[None, :, :, None].expand(horizon, -1, -1, action_dim))
         score = th.exp(config.temperature * (elite_value - elite_value.max(1, keepdim=True).values))
         score = score / score.sum(1, keepdim=True)
-        weights = (score / (score.sum(1, keepdim=True) + 1e-9))[:, :, None, None]
-        mean = (weights * elite_actions).sum(1)
-        std = (weights * (elite_actions - mean.unsqueeze(1)).pow(2)).sum(1).sqrt().clamp_(config.min_std, config.max_std)
+        weights = (score / (score.sum(1, keepdim=True) + 1e-9))[None, :, :, None]
+        mean = (weights * elite_actions).sum(2)
+        std = (weights * (elite_actions - mean.unsqueeze(2)).pow(2)).sum(2).sqrt().clamp_(config.min_std, config.max_std)
 
     # Sample one elite in proportion to its score (Gumbel-max: stays on the device).
     gumbel = -th.log(-th.log(th.rand_like(score).clamp_(1e-20, 1.0)))
     choice = (score.log() + gumbel).argmax(1)
-    chosen = elite_actions[th.arange(n_envs, device=z.device), choice]
-    return PlanResult(chosen[:, 0], std[:, 0], mean)
+    chosen_first = elite_actions[0, th.arange(n_envs, device=z.device), choice]
+    return PlanResult(chosen_first, std[0], mean.transpose(0, 1).contiguous())

@@ -74,7 +74,7 @@ def test_rollout_step_equals_dynamics_and_reward(world_model):
 
 
 def test_fast_value_estimate_equals_the_plain_one(world_model):
-    z, actions = th.randn(3, 32).softmax(-1), th.rand(3, 50, 4, 3) * 2 - 1
+    z, actions = th.randn(3, 32).softmax(-1), th.rand(4, 3, 50, 3) * 2 - 1
     th.manual_seed(2)
     plain = estimate_value(world_model, z, actions, 0.97)
     weights = world_model.rollout_weights()
@@ -98,11 +98,11 @@ def test_batched_planning_equals_planning_each_env_alone(world_model, monkeypatc
     # With the random draws replaced by fixed ones per env, batching envs changes nothing.
     config = PlannerConfig(horizon=3, iterations=3, num_samples=40, num_elites=6, num_pi_trajs=0, discount=0.95)
     z = th.randn(2, 32).softmax(-1)
-    noise = th.randn(3, 2, 40, 3, 3)
+    noise = th.randn(3, 3, 2, 40, 3)  # (iteration, H, env, sample, A)
     calls = {"n": 0}
 
     def fixed_randn(*shape, **kwargs):
-        out = noise[calls["n"]][: shape[0]] if shape[0] == 2 else noise[calls["n"]][env]
+        out = noise[calls["n"]] if shape[1] == 2 else noise[calls["n"]][:, env]
         calls["n"] += 1
         return out.reshape(shape)
 
@@ -115,8 +115,27 @@ def test_batched_planning_equals_planning_each_env_alone(world_model, monkeypatc
     for env in range(2):
         calls["n"] = 0
         single = plan(world_model, z[env : env + 1], th.zeros(1, 3, 3), config)
-        th.testing.assert_close(single.mean[0], batched.mean[env], **TOL)
-        th.testing.assert_close(single.std[0], batched.std[env], **TOL)
+        # Matmul rounding differs with the batch shape (~1e-6 in the values, see below) and the
+        # exponential MPPI weights amplify it over the iterations.
+        th.testing.assert_close(single.mean[0], batched.mean[env], atol=1e-4, rtol=0)
+        th.testing.assert_close(single.std[0], batched.std[env], atol=1e-4, rtol=0)
+
+
+def test_batched_value_estimate_equals_each_env_alone(world_model, monkeypatch):
+    monkeypatch.setattr(world_model, "random_q_heads", lambda n=2: th.tensor([1, 3]))
+    z, actions = th.randn(3, 32).softmax(-1), th.rand(3, 3, 30, 3) * 2 - 1
+    weights = world_model.rollout_weights()
+    th.manual_seed(6)
+    batched = estimate_value_fast(world_model, z, actions, 0.9, weights, world_model.project_latent(z, weights))
+    for env in range(3):
+        z_env, a_env = z[env : env + 1], actions[:, env : env + 1]
+        th.manual_seed(6)
+        noise = th.randn(3, 30, 3)[env : env + 1]  # the policy noise the batched call drew for this env
+        monkeypatch.setattr(th, "randn_like", lambda mu, noise=noise: noise.expand_as(mu))
+        single = estimate_value_fast(world_model, z_env, a_env, 0.9, weights, world_model.project_latent(z_env, weights))
+        monkeypatch.undo()
+        monkeypatch.setattr(world_model, "random_q_heads", lambda n=2: th.tensor([1, 3]))
+        th.testing.assert_close(single[0], batched[env], **TOL)
 
 
 def test_compile_flag_falls_back_to_eager_when_compilation_fails(world_model, monkeypatch):
@@ -130,7 +149,7 @@ def test_compile_flag_falls_back_to_eager_when_compilation_fails(world_model, mo
 
     monkeypatch.setattr(compile_module.th, "compile", broken_compile)
     value_fn = compile_module.maybe_compile(estimate_value_fast, True)
-    z, actions = th.randn(2, 32).softmax(-1), th.rand(2, 20, 3, 3) * 2 - 1
+    z, actions = th.randn(2, 32).softmax(-1), th.rand(3, 2, 20, 3) * 2 - 1
     weights = world_model.rollout_weights()
     projected = world_model.project_latent(z, weights)
     th.manual_seed(5)
