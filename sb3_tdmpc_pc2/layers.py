@@ -51,6 +51,15 @@ def mish(x: th.Tensor) -> th.Tensor:
     return th.addcmul(x, x, r, value=-2.0)
 
 
+def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
+    """Inverted dropout, as ``F.dropout``, from a uniform draw: about twice as fast on CPU, where
+    ``F.dropout``'s Bernoulli sampling and rescaling dominate the Q ensemble's first layer."""
+    if not training or p == 0.0:
+        return x
+    keep = th.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))
+    return x * keep
+
+
 class Mish(nn.Module):
     """:func:`mish` as a module."""
 
@@ -169,7 +178,7 @@ class EnsembleMLP(nn.Module):
                 h = th.baddbmm(param(self.biases[i]), h, param(self.weights[i]))
             if i < len(self.ln_weights):
                 if i == 0 and self.dropout > 0 and self.training:
-                    h = F.dropout(h, self.dropout, training=True)
+                    h = dropout(h, self.dropout)
                 h = th.addcmul(param(self.ln_biases[i]), F.layer_norm(h, h.shape[-1:]), param(self.ln_weights[i]))
                 h = mish(h)
         return h.reshape(n, *lead, h.shape[-1])

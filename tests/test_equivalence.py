@@ -158,3 +158,17 @@ def test_compile_flag_falls_back_to_eager_when_compilation_fails(world_model, mo
     th.manual_seed(5)
     th.testing.assert_close(fallback, estimate_value_fast(world_model, z, actions, 0.9, weights, projected))
     assert compile_module.maybe_compile(estimate_value_fast, False) is estimate_value_fast
+
+
+def test_dropout_drops_at_rate_p_and_keeps_the_mean():
+    from sb3_tdmpc_pc2.layers import dropout
+
+    th.manual_seed(7)
+    x = th.ones(400_000, requires_grad=True)
+    y = dropout(x, 0.01)
+    dropped = (y == 0).float().mean().item()
+    assert abs(dropped - 0.01) < 5 * (0.01 * 0.99 / 400_000) ** 0.5  # within 5 binomial sigmas
+    th.testing.assert_close(y[y != 0], th.full_like(y[y != 0], 1 / 0.99))
+    y.sum().backward()
+    th.testing.assert_close(x.grad, y.detach())  # the gradient passes through the same mask
+    assert dropout(x, 0.01, training=False) is x
