@@ -12,8 +12,8 @@ from sb3_tdmpc_pc2.math import SimNorm, simnorm
 
 
 # With e = exp(x) and r = 1 / ((e + 1)^2 + 1):  tanh(softplus(x)) = 1 - 2 r,  so  mish(x) = x - 2 x r,
-# and  d mish / dx = 1 - 2 r + 4 x e (e + 1) r^2.  One exp, a few in-place passes, no overflow: the
-# clamp at 20 leaves r = 0 there, where tanh(softplus(x)) = 1 in float32 anyway.
+# and  d mish / dx = 1 - 2 r + 4 x e (e + 1) r^2.  One exp and a few in-place passes; the clamp at 20
+# keeps e (e + 1) finite, and beyond it tanh(softplus(x)) = 1 in float32 anyway.
 
 
 def _mish_parts(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
