@@ -31,8 +31,18 @@ import optuna
 import envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
 
-#: The folder of our rl-zoo3 hyperparameter files (``{algo}.yml``); ``SB3_TDMPC_ZOO_CONFIGS`` overrides it.
-CONFIG_DIR = Path(os.environ.get("SB3_TDMPC_ZOO_CONFIGS", Path(__file__).resolve().parent.parent / "zoo_configs"))
+def _config_dir() -> Path:
+    """``SB3_TDMPC_ZOO_CONFIGS`` if set, else the checkout's ``zoo_configs/``, else the copy that
+    ``pip install`` puts under ``<prefix>/share/sb3_tdmpc_pc2/zoo_configs``."""
+    if "SB3_TDMPC_ZOO_CONFIGS" in os.environ:
+        return Path(os.environ["SB3_TDMPC_ZOO_CONFIGS"])
+    checkout = Path(__file__).resolve().parent.parent / "zoo_configs"
+    installed = Path(sys.prefix) / "share" / "sb3_tdmpc_pc2" / "zoo_configs"
+    return checkout if checkout.is_dir() or not installed.is_dir() else installed
+
+
+#: The folder of our rl-zoo3 hyperparameter files (``{algo}.yml``).
+CONFIG_DIR = _config_dir()
 SCRIPTS = ("train", "enjoy", "record_video")
 
 
