@@ -83,9 +83,10 @@ def world_model_loss(
     zs = th.stack(latents)
     consistency_loss = (weights * th.stack(consistency)).mean()
 
-    reward_ce = soft_cross_entropy(world_model.reward_logits(zs, actions), rewards, *bins).mean(dim=(1, 2))
+    za = th.cat([zs, actions], dim=-1)  # reward and every Q head read the same (z_t, a_t)
+    reward_ce = soft_cross_entropy(world_model.reward(za), rewards, *bins).mean(dim=(1, 2))
     reward_loss = (weights * reward_ce).mean()
-    q_logits = world_model.q_logits(zs, actions)  # (num_q, H, B, bins)
+    q_logits = world_model.q_ensemble(za)  # (num_q, H, B, bins)
     value_ce = soft_cross_entropy(q_logits, targets, *bins)  # one two-hot target, broadcast over the heads
     value_loss = (weights * value_ce.mean(dim=(2, 3))).sum(0).mean() / q_logits.shape[0]
 
