@@ -320,8 +320,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             planner=self.planner_config,
             **policy_kwargs,
         ).to(self.device)
-        self._world_model_loss = maybe_compile(world_model_loss, self.policy.compile)
-        self._policy_loss = maybe_compile(policy_loss, self.policy.compile)
+        self._world_model_loss = maybe_compile(world_model_loss, self.policy.compile, self.device)
+        self._policy_loss = maybe_compile(policy_loss, self.policy.compile, self.device)
         self._convert_train_freq()
         self._pretrained = False
         self._reset_rollout_state()

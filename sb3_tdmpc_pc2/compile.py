@@ -1,4 +1,11 @@
-"""Optional ``torch.compile`` of the hot paths, with an eager fallback."""
+"""Optional ``torch.compile`` of the hot paths (the whole MPPI plan and both losses), with an eager fallback.
+
+Inductor fuses the many small elementwise kernels (LayerNorm, Mish, SimNorm, two-hot, softmax) that
+dominate the small models a CPU can train, and removes most of the per-operator Python overhead.
+Compiled code keeps its on-disk caches in ``TORCHINDUCTOR_CACHE_DIR`` (default
+``/tmp/torchinductor_$USER``): a later process with the same shapes compiles in a fraction of the
+time. ``rm -rf /tmp/torchinductor_$USER`` clears them.
+"""
 
 from __future__ import annotations
 
@@ -11,12 +18,23 @@ import torch as th
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def maybe_compile(fn: F, enabled: bool) -> F:
+def compile_options(device: th.device | str | None) -> dict[str, Any]:
+    """Inductor options per device: on CPU the C++ wrapper, which calls the generated kernels without a
+    Python frame per kernel (a third faster again for the small models)."""
+    device = th.device(device) if device is not None else th.device("cpu")
+    return {"cpp_wrapper": True} if device.type == "cpu" else {}
+
+
+def maybe_compile(fn: F, enabled: bool, device: th.device | str | None = None) -> F:
     """``torch.compile(fn)`` when ``enabled``; if compiling or running the compiled function fails
-    (no C++ compiler, an unsupported backend, ...), warn once and run ``fn`` eagerly from then on."""
+    (no C++ compiler, an unsupported backend, ...), warn once and run ``fn`` eagerly from then on.
+
+    Shapes are static (``dynamic=False``): each new batch shape compiles once more, and after
+    ``torch._dynamo.config.cache_size_limit`` shapes the function runs eagerly for new ones.
+    """
     if not enabled:
         return fn
-    current: list[Callable[..., Any]] = [th.compile(fn, dynamic=False)]
+    current: list[Callable[..., Any]] = [th.compile(fn, dynamic=False, options=compile_options(device))]
 
     @functools.wraps(fn)
     def call(*args: Any, **kwargs: Any) -> Any:
@@ -29,4 +47,5 @@ def maybe_compile(fn: F, enabled: bool) -> F:
             current[0] = fn
             return fn(*args, **kwargs)
 
+    call.compiled = True  # type: ignore[attr-defined]
     return call  # type: ignore[return-value]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 import torch as th
@@ -12,7 +12,7 @@ from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_tdmpc_pc2.math import RunningScale
 from sb3_tdmpc_pc2.compile import maybe_compile
-from sb3_tdmpc_pc2.planner import PlannerConfig, estimate_value_fast, plan
+from sb3_tdmpc_pc2.planner import PlannerConfig, PlanResult, plan
 from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
 
 
@@ -60,8 +60,8 @@ class TDMPCPolicy(BasePolicy):
         :func:`sb3_tdmpc_pc2.math.gaussian_log_prob`
     :param scale_tau: Polyak rate of the running Q scale S_q
     :param optimizer_kwargs: extra keyword arguments of the world model's Adam
-    :param compile: ``torch.compile`` the planner's value estimate and the losses (falls back to eager
-        if compilation fails); the first calls then take a while
+    :param compile: ``torch.compile`` the MPPI plan and the losses (falls back to eager if compilation
+        fails); the first calls then take a while, see :mod:`sb3_tdmpc_pc2.compile`
     """
 
     def __init__(
@@ -106,7 +106,7 @@ class TDMPCPolicy(BasePolicy):
         self.log_prob_convention = log_prob_convention
         self.scale_tau = scale_tau
         self.compile = compile
-        self.value_fn = maybe_compile(estimate_value_fast, compile)
+        self._plan_fn: Callable[..., PlanResult] | None = None  # built at the first plan, on the final device
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -157,6 +157,12 @@ class TDMPCPolicy(BasePolicy):
         data.pop("squash_output", None)
         return data
 
+    def set_training_mode(self, mode: bool) -> None:
+        # nn.Module.train walks every submodule, and acting calls this at every step; only the Q
+        # ensemble (dropout) behaves differently in training mode.
+        if mode != self.training or mode != self.world_model.q_ensemble.training:
+            super().set_training_mode(mode)
+
     @property
     def horizon(self) -> int:
         return self.planner.horizon
@@ -187,7 +193,9 @@ class TDMPCPolicy(BasePolicy):
         elif episode_start is not None:
             keep = 1.0 - th.as_tensor(episode_start, dtype=z.dtype, device=z.device).reshape(n_envs, 1, 1)
             warm_start = warm_start.to(z) * keep
-        result = plan(self.world_model, z, warm_start, self.planner, self.value_fn)
+        if self._plan_fn is None:
+            self._plan_fn = maybe_compile(plan, self.compile, self.device)
+        result = self._plan_fn(self.world_model, z, warm_start, self.planner)
         action = result.action
         if not deterministic:
             action = (action + result.std * th.randn_like(action)).clamp_(-1.0, 1.0)

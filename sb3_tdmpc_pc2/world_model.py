@@ -164,7 +164,9 @@ class WorldModel(nn.Module):
 
     def random_q_heads(self, n: int = 2) -> th.Tensor:
         """``n`` distinct Q heads drawn uniformly, as a device tensor (no host synchronisation)."""
-        return th.randperm(self.size.num_q, device=self.bins.device)[:n]
+        perm = th.randperm(self.size.num_q, device=self.bins.device)
+        # split, not perm[:n]: Inductor's randperm-index pattern fails on the slice (torch 2.13)
+        return perm.split([n, perm.shape[0] - n])[0]
 
     def q_logits(
         self,
