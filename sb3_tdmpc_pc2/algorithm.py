@@ -24,9 +24,18 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer
+from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.compile import maybe_compile
-from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
+from sb3_tdmpc_pc2.losses import (
+    PolicyLoss,
+    awac_policy_loss,
+    behaviour_cloning_policy_loss,
+    likelihood_policy_loss,
+    policy_loss,
+    resolve_policy_objective,
+    tdmpc2_policy_loss,
+    world_model_loss,
+)
 from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
@@ -86,9 +95,20 @@ class TDMPCPC2(OffPolicyAlgorithm):
     :param temperature: MPPI temperature
     :param min_std: lower bound of the planner std (also of the stored std in the prior)
     :param max_std: initial/upper planner std
-    :param prior_coef: beta, the weight of the policy constraint (0 gives TD-MPC2)
+    :param policy_objective: the policy update: ``"tdmpcpc2"`` (default, the constrained objective),
+        ``"tdmpc2"`` (the Q term alone), ``"tdmpc_bc"`` (Q term + ``prior_coef * ||pi(z) - a||^2`` to
+        the stored actions), ``"tdmpc_bc_mean"`` (the same to the stored planner means), ``"bc"``
+        (beta = infinity: the planner's log-likelihood alone) or ``"awac"`` (AWAC-MPC); the reference
+        config's ``actor_mode`` names (``residual``, ``sac``, ``bc_sac``, ``bc``, ``awac``) are accepted
+        too. See :mod:`sb3_tdmpc_pc2.losses`.
+    :param prior_coef: beta, the weight of the policy constraint (0 gives TD-MPC2); for ``tdmpc_bc`` and
+        ``tdmpc_bc_mean`` the weight of the squared error
     :param scale_threshold: s, the prior is active only while ``S_q > s``
     :param entropy_coef: alpha, entropy weight of the policy loss
+    :param awac_lambda: temperature lambda of the AWAC weights ``exp(advantage / lambda)``
+    :param nominal_policy_prob: probability that an episode (after the seed phase) is collected by the
+        nominal policy pi instead of the planner, pi's Gaussian being stored as its behaviour
+        distribution (the paper's Fig. 1 uses 0.5); logged as ``rollout/pi_collected_share``
     :param rho: temporal weight ``rho^t`` of all losses
     :param consistency_coef: weight of the latent consistency loss
     :param reward_coef: weight of the reward loss
@@ -139,9 +159,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         temperature: float = 0.5,
         min_std: float = 0.05,
         max_std: float = 2.0,
+        policy_objective: str = "tdmpcpc2",
         prior_coef: float = 1.0,
         scale_threshold: float = 2.0,
         entropy_coef: float = 1e-4,
+        awac_lambda: float = 1.0 / 3.0,
+        nominal_policy_prob: float = 0.0,
         rho: float = 0.5,
         consistency_coef: float = 20.0,
         reward_coef: float = 0.1,
@@ -191,7 +214,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.discount, self.pretrain_steps = discount, pretrain_steps
         self.horizon, self.iterations, self.num_samples, self.num_elites = horizon, iterations, num_samples, num_elites
         self.num_pi_trajs, self.temperature, self.min_std, self.max_std = num_pi_trajs, temperature, min_std, max_std
+        self.policy_objective = resolve_policy_objective(policy_objective)
         self.prior_coef, self.scale_threshold, self.entropy_coef = prior_coef, scale_threshold, entropy_coef
+        self.awac_lambda, self.nominal_policy_prob = awac_lambda, nominal_policy_prob
         self.rho, self.consistency_coef, self.reward_coef, self.value_coef = rho, consistency_coef, reward_coef, value_coef
         self.enc_lr_scale, self.grad_clip_norm = enc_lr_scale, grad_clip_norm
         self.num_bins, self.vmin, self.vmax, self.model_size = num_bins, vmin, vmax, model_size
@@ -228,6 +253,11 @@ class TDMPCPC2(OffPolicyAlgorithm):
             (self.temperature > 0, f"temperature must be > 0, got {self.temperature}"),
             (self.prior_coef >= 0, f"prior_coef must be >= 0, got {self.prior_coef}"),
             (self.entropy_coef >= 0, f"entropy_coef must be >= 0, got {self.entropy_coef}"),
+            (self.awac_lambda > 0, f"awac_lambda must be > 0, got {self.awac_lambda}"),
+            (
+                0 <= self.nominal_policy_prob <= 1,
+                f"nominal_policy_prob must be in [0, 1], got {self.nominal_policy_prob}",
+            ),
             (0 < self.rho <= 1, f"rho must be in (0, 1], got {self.rho}"),
             (0 < self.tau <= 1, f"tau must be in (0, 1], got {self.tau}"),
             (self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}"),
@@ -321,7 +351,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
             **policy_kwargs,
         ).to(self.device)
         self._world_model_loss = maybe_compile(world_model_loss, self.policy.compile, self.device)
-        self._policy_loss = maybe_compile(policy_loss, self.policy.compile, self.device)
+        objective = {
+            "tdmpcpc2": policy_loss,
+            "tdmpc2": tdmpc2_policy_loss,
+            "tdmpc_bc": behaviour_cloning_policy_loss,
+            "tdmpc_bc_mean": behaviour_cloning_policy_loss,
+            "bc": likelihood_policy_loss,
+            "awac": awac_policy_loss,
+        }[self.policy_objective]
+        self._policy_loss = maybe_compile(objective, self.policy.compile, self.device)
         self._convert_train_freq()
         self._pretrained = False
         self._reset_rollout_state()
@@ -332,6 +370,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self._last_plan_mean: np.ndarray | None = None
         self._last_plan_std: np.ndarray | None = None
         self._plan_std_log: list[float] = []
+        self._pi_episodes = np.zeros(self.n_envs, dtype=bool)  # envs whose current episode pi collects
+        self._pi_collected_log: list[float] = []
 
     def _setup_learn(
         self,
@@ -354,16 +394,44 @@ class TDMPCPC2(OffPolicyAlgorithm):
             scaled = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
             mean, std = scaled, np.full_like(scaled, RANDOM_ACTION_STD)
         else:
-            obs = th.as_tensor(np.asarray(self._last_obs), device=self.device)
-            decision = self.policy.act(obs, self._warm_start, self._episode_starts_rollout, deterministic=False)
-            self._warm_start = decision.warm_start
-            scaled, mean, std = (x.cpu().numpy() for x in (decision.action, decision.mean, decision.std))
-            self._plan_std_log.append(float(std.mean()))
+            scaled, mean, std = self._act(th.as_tensor(np.asarray(self._last_obs), device=self.device))
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
         self._last_plan_mean, self._last_plan_std = mean.astype(np.float32), std.astype(np.float32)
         scaled = scaled.astype(np.float32)
         return self.policy.unscale_action(scaled), scaled
+
+    def _act(self, obs: th.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The training rollout's (action, behaviour mean, behaviour std): planned, or pi's for the envs
+        whose episode was drawn for the nominal policy (``nominal_policy_prob``)."""
+        starts = self._episode_starts_rollout
+        if self.nominal_policy_prob > 0 and starts.any():
+            draw = np.random.random_sample(self.n_envs) < self.nominal_policy_prob
+            self._pi_episodes = np.where(starts, draw, self._pi_episodes)
+        by_pi = self._pi_episodes
+        self._pi_collected_log.append(float(by_pi.mean()))
+        scaled = np.empty((self.n_envs, *self.action_space.shape), dtype=np.float32)
+        mean, std = np.empty_like(scaled), np.empty_like(scaled)
+        if by_pi.any():
+            decision = self.policy.act(obs[th.as_tensor(by_pi)], deterministic=False, use_planner=False)
+            for out, value in zip((scaled, mean, std), decision[:3]):
+                out[by_pi] = value.cpu().numpy()
+        if not by_pi.all():
+            planned = ~by_pi
+            if planned.all():
+                decision = self.policy.act(obs, self._warm_start, starts, deterministic=False)
+                self._warm_start = decision.warm_start
+            else:  # the planning envs only, each keeping its own warm start
+                rows = th.as_tensor(planned)
+                warm = None if self._warm_start is None else self._warm_start[rows]
+                decision = self.policy.act(obs[rows], warm, starts[planned], deterministic=False)
+                if self._warm_start is None or self._warm_start.shape[0] != self.n_envs:
+                    self._warm_start = th.zeros(self.n_envs, *decision.warm_start.shape[1:], device=self.device)
+                self._warm_start[rows] = decision.warm_start
+            for out, value in zip((scaled, mean, std), decision[:3]):
+                out[planned] = value.cpu().numpy()
+            self._plan_std_log.append(float(std[planned].mean()))
+        return scaled, mean, std
 
     def _store_transition(
         self,
@@ -451,18 +519,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         grad_norm = th.nn.utils.clip_grad_norm_(model_params, self.grad_clip_norm)
         policy.model_optimizer.step()
 
-        pi = self._policy_loss(
-            world_model,
-            wm.latents.detach(),
-            data.plan_mean,
-            data.plan_std,
-            policy.scale,
-            rho=self.rho,
-            entropy_coef=self.entropy_coef,
-            prior_coef=self.prior_coef,
-            scale_threshold=self.scale_threshold,
-            min_std=self.min_std,
-        )
+        pi = self._policy_objective_loss(wm.latents.detach(), data)
         policy.pi_optimizer.zero_grad(set_to_none=True)
         pi.total.backward()
         pi_grad_norm = th.nn.utils.clip_grad_norm_(world_model.pi.parameters(), self.grad_clip_norm)
@@ -481,12 +538,40 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "q_scale": pi.scale,
             "pi_log_prob": pi.log_prob,
             "pi_grad_norm": pi_grad_norm,
+            **(pi.stats or {}),
         }
+
+    def _policy_objective_loss(self, latents: th.Tensor, data: TrajectorySamples) -> PolicyLoss:
+        """The loss of the selected ``policy_objective`` on the detached rollout latents of ``data``."""
+        world_model, scale, objective = self.policy.world_model, self.policy.scale, self.policy_objective
+        if objective == "tdmpcpc2":
+            return self._policy_loss(
+                world_model, latents, data.plan_mean, data.plan_std, scale, rho=self.rho,
+                entropy_coef=self.entropy_coef, prior_coef=self.prior_coef, scale_threshold=self.scale_threshold,
+                min_std=self.min_std,
+            )
+        if objective == "tdmpc2":
+            return self._policy_loss(world_model, latents, scale, rho=self.rho, entropy_coef=self.entropy_coef)
+        if objective in ("tdmpc_bc", "tdmpc_bc_mean"):
+            targets = data.actions if objective == "tdmpc_bc" else data.plan_mean
+            return self._policy_loss(
+                world_model, latents, targets, scale, rho=self.rho, entropy_coef=self.entropy_coef,
+                prior_coef=self.prior_coef,
+            )
+        if objective == "bc":
+            return self._policy_loss(
+                world_model, latents, data.plan_mean, data.plan_std, scale, self.policy.log_prob_scale,
+                rho=self.rho, min_std=self.min_std,
+            )
+        return self._policy_loss(world_model, latents, data.actions, scale, rho=self.rho, awac_lambda=self.awac_lambda)
 
     def dump_logs(self) -> None:
         if self._plan_std_log:
             self.logger.record("rollout/plan_std", safe_mean(self._plan_std_log))
             self._plan_std_log = []
+        if self._pi_collected_log:
+            self.logger.record("rollout/pi_collected_share", safe_mean(self._pi_collected_log))
+            self._pi_collected_log = []
         super().dump_logs()
 
     def learn(
@@ -517,6 +602,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_last_plan_mean",
             "_last_plan_std",
             "_plan_std_log",
+            "_pi_episodes",
+            "_pi_collected_log",
             "_world_model_loss",
             "_policy_loss",
         ]
@@ -549,8 +636,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
 
 class TDMPC2(TDMPCPC2):
-    """TD-MPC2: :class:`TDMPCPC2` with the policy constraint off (``prior_coef = 0``), for side-by-side runs."""
+    """TD-MPC2: :class:`TDMPCPC2` with the policy constraint off (``policy_objective="tdmpc2"``: the Q term
+    alone), for side-by-side runs."""
 
     def __init__(self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs):
+        objective = kwargs.setdefault("policy_objective", "tdmpc2")
+        if resolve_policy_objective(objective) != "tdmpc2":
+            raise ValueError(
+                f"TDMPC2 is the policy_objective='tdmpc2' baseline; for policy_objective={objective!r} use "
+                "TDMPCPC2(policy_objective=...)."
+            )
         kwargs.setdefault("prior_coef", 0.0)
         super().__init__(policy, env, **kwargs)

@@ -1,4 +1,10 @@
-"""The world-model loss and the constrained policy loss of TD-M(PC)^2, as pure functions."""
+"""The world-model loss and the policy objectives of TD-M(PC)^2 and of the paper's baselines, as pure functions.
+
+Policy objectives (``TDMPCPC2(policy_objective=...)``; the reference config's ``actor_mode`` in brackets):
+:func:`policy_loss` (``"tdmpcpc2"``, [residual]), :func:`tdmpc2_policy_loss` (``"tdmpc2"``, [sac]),
+:func:`behaviour_cloning_policy_loss` (``"tdmpc_bc"`` [bc_sac] and ``"tdmpc_bc_mean"``),
+:func:`likelihood_policy_loss` (``"bc"``, [bc]) and :func:`awac_policy_loss` (``"awac"``, [awac]).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +14,7 @@ import torch as th
 import torch.nn.functional as F
 
 from sb3_tdmpc_pc2.math import RunningScale, gaussian_log_prob, soft_cross_entropy
-from sb3_tdmpc_pc2.world_model import WorldModel
+from sb3_tdmpc_pc2.world_model import PolicyOutput, WorldModel
 
 #: The largest action dimension of the paper's tasks; the prior weight is ``prior_coef * d / D_MAX``.
 D_MAX = 61
@@ -29,6 +35,7 @@ class PolicyLoss(NamedTuple):
     prior_active: th.Tensor  #: whether S_q > scale_threshold (bool tensor)
     log_prob: th.Tensor  #: mean log pi(a)
     scale: th.Tensor  #: S_q after this update
+    stats: dict[str, th.Tensor] | None = None  #: objective-specific figures to log (e.g. ``awac_weight``)
 
 
 def horizon_weights(rho: float, horizon: int, like: th.Tensor) -> th.Tensor:
@@ -102,6 +109,27 @@ def prior_log_likelihood(
     return gaussian_log_prob((actions - plan_mean) / std, std.log(), convention)
 
 
+class _QTerm(NamedTuple):
+    policy: PolicyOutput  #: pi's sample at the latents
+    q: th.Tensor  #: Q_avg(z_t, pi(z_t)) / S_q, (H, B, 1), gradient only through the action
+    weights: th.Tensor  #: rho^t, (H,)
+    loss: th.Tensor  #: mean_t rho^t mean_b(alpha log pi(a_t) - Q_t / S_q)
+
+
+def _q_term(
+    world_model: WorldModel, latents: th.Tensor, scale: RunningScale, rho: float, entropy_coef: float,
+    eps: th.Tensor | None,
+) -> _QTerm:
+    """TD-MPC2's policy objective, shared by every variant; updates ``S_q`` from Q at t = 0 before scaling."""
+    out = world_model.policy(latents, eps)
+    q = world_model.q_value(latents, out.action, "avg", detach_params=True)
+    scale.update(q[0])
+    q = scale(q)
+    weights = horizon_weights(rho, latents.shape[0], q)
+    loss = (weights * (entropy_coef * out.log_prob - q).mean(dim=(1, 2))).mean()
+    return _QTerm(out, q, weights, loss)
+
+
 def policy_loss(
     world_model: WorldModel,
     latents: th.Tensor,
@@ -115,7 +143,7 @@ def policy_loss(
     min_std: float = 0.05,
     eps: th.Tensor | None = None,
 ) -> PolicyLoss:
-    """The constrained policy objective (TD-M(PC)^2, Eq. 10), exactly as the reference code.
+    """The constrained policy objective (TD-M(PC)^2, Eq. 10), exactly as the reference code (``residual``).
 
     ``q_loss = mean_t rho^t mean_b(alpha log pi(a_t) - Q_t / S_q)`` and
     ``prior_loss = -mean_t rho^t mean_b(log mu_t(a_t) / S_q)`` (0 unless ``S_q > scale_threshold``);
@@ -127,17 +155,137 @@ def policy_loss(
     :param plan_std: stored planner stds, (H, B, action_dim)
     :param eps: fixed policy noise (for tests)
     """
-    horizon, action_dim = latents.shape[0], plan_mean.shape[-1]
-    out = world_model.policy(latents, eps)
-    q = world_model.q_value(latents, out.action, "avg", detach_params=True)
-    scale.update(q[0])
-    q = scale(q)
-    weights = horizon_weights(rho, horizon, q)
-    q_loss = (weights * (entropy_coef * out.log_prob - q).mean(dim=(1, 2))).mean()
-
+    action_dim = plan_mean.shape[-1]
+    term = _q_term(world_model, latents, scale, rho, entropy_coef, eps)
     prior_active = scale.value > scale_threshold
-    log_mu = prior_log_likelihood(out.action, plan_mean, plan_std, min_std, world_model.log_prob_convention)
-    prior_loss = -(weights * (log_mu / scale.value).mean(dim=(1, 2))).mean()
+    log_mu = prior_log_likelihood(term.policy.action, plan_mean, plan_std, min_std, world_model.log_prob_convention)
+    prior_loss = -(term.weights * (log_mu / scale.value).mean(dim=(1, 2))).mean()
     prior_loss = th.where(prior_active, prior_loss, th.zeros_like(prior_loss))
-    total = q_loss + prior_coef * (action_dim / D_MAX) * prior_loss
-    return PolicyLoss(total, q_loss, prior_loss, prior_active, out.log_prob.mean(), scale.value.clone())
+    total = term.loss + prior_coef * (action_dim / D_MAX) * prior_loss
+    return PolicyLoss(total, term.loss, prior_loss, prior_active, term.policy.log_prob.mean(), scale.value.clone())
+
+
+def tdmpc2_policy_loss(
+    world_model: WorldModel,
+    latents: th.Tensor,
+    scale: RunningScale,
+    rho: float = 0.5,
+    entropy_coef: float = 1e-4,
+    eps: th.Tensor | None = None,
+) -> PolicyLoss:
+    """TD-MPC2's policy objective alone (reference ``sac``): ``mean_t rho^t mean_b(alpha log pi(a_t) - Q_t / S_q)``."""
+    term = _q_term(world_model, latents, scale, rho, entropy_coef, eps)
+    zero = th.zeros_like(term.loss)
+    return PolicyLoss(term.loss, term.loss, zero, th.zeros((), dtype=th.bool, device=zero.device),
+                      term.policy.log_prob.mean(), scale.value.clone())
+
+
+def behaviour_cloning_policy_loss(
+    world_model: WorldModel,
+    latents: th.Tensor,
+    targets: th.Tensor,
+    scale: RunningScale,
+    rho: float = 0.5,
+    entropy_coef: float = 1e-4,
+    prior_coef: float = 1.0,
+    eps: th.Tensor | None = None,
+) -> PolicyLoss:
+    """TDMPC-BC (reference ``bc_sac``; with the planner means as targets, TDMPC-BC-mean of the paper's Fig. 4a).
+
+    ``q_loss + prior_coef * mean_t rho^t mean_b ||pi(z_t) - target_t||^2`` with pi's reparameterised
+    sample: no ``d / 61`` factor, no threshold, not divided by ``S_q``.
+
+    :param targets: the stored actions a_t or the stored planner means mu_t, (H, B, action_dim)
+    """
+    term = _q_term(world_model, latents, scale, rho, entropy_coef, eps)
+    squared_error = (term.policy.action - targets).pow(2).sum(-1).mean(-1)  # (H,)
+    prior_loss = (term.weights * squared_error).mean()
+    total = term.loss + prior_coef * prior_loss
+    return PolicyLoss(total, term.loss, prior_loss, th.ones((), dtype=th.bool, device=total.device),
+                      term.policy.log_prob.mean(), scale.value.clone())
+
+
+#: The reference's bounds of the log-likelihood in the BC objective.
+BC_LOG_LIKELIHOOD_MIN = -50_000.0
+
+
+def likelihood_policy_loss(
+    world_model: WorldModel,
+    latents: th.Tensor,
+    plan_mean: th.Tensor,
+    plan_std: th.Tensor,
+    scale: RunningScale,
+    log_prob_scale: RunningScale | None = None,
+    rho: float = 0.5,
+    min_std: float = 0.05,
+    eps: th.Tensor | None = None,
+) -> PolicyLoss:
+    """Behaviour cloning of the planner, beta = infinity (reference ``bc``).
+
+    ``-mean_t rho^t mean_b(clamp(log mu_t(pi(z_t)), -50000, 0) / S_q)``, no threshold and no Q term
+    (``S_q`` is still updated from Q at t = 0, as the reference does). ``log_prob_scale``, if given, is
+    updated from the clamped log-likelihood at t = 0 as the reference's second running scale (which
+    it never divides by); it is reported, not used.
+    """
+    term = _q_term(world_model, latents, scale, rho, 0.0, eps)
+    log_mu = prior_log_likelihood(term.policy.action, plan_mean, plan_std, min_std, world_model.log_prob_convention)
+    log_mu = log_mu.clamp(BC_LOG_LIKELIHOOD_MIN, 0.0)
+    stats = {}
+    if log_prob_scale is not None:
+        log_prob_scale.update(log_mu[0])
+        stats["log_prob_scale"] = log_prob_scale.value.clone()
+    total = -(term.weights * (log_mu / scale.value).mean(dim=(1, 2))).mean()
+    return PolicyLoss(total, th.zeros_like(total), total.detach(), th.ones((), dtype=th.bool, device=total.device),
+                      term.policy.log_prob.mean(), scale.value.clone(), stats)
+
+
+#: The reference's clamp of the AWAC weights exp(advantage / lambda).
+AWAC_WEIGHT_MIN, AWAC_WEIGHT_MAX = 0.1, 10.0
+
+
+def awac_policy_loss(
+    world_model: WorldModel,
+    latents: th.Tensor,
+    actions: th.Tensor,
+    scale: RunningScale,
+    rho: float = 0.5,
+    awac_lambda: float = 1.0 / 3.0,
+    eps: th.Tensor | None = None,
+) -> PolicyLoss:
+    """AWAC-MPC (reference ``awac``): advantage-weighted log-likelihood of the stored actions.
+
+    ``w = clamp(exp((Q(z, pi(z)) - Q(z, a)) / lambda), 0.1, 10)`` with both Q's averaged over two random
+    heads, divided by ``S_q`` and detached; the loss is ``-mean_t rho^t mean_b(w * log pi(a_t | z_t))``
+    with the reference's ``log_pi_action`` (:meth:`WorldModel.raw_log_likelihood`).
+    """
+    term = _q_term(world_model, latents, scale, rho, 0.0, eps)
+    with th.no_grad():
+        q_data = scale(world_model.q_value(latents, actions, "avg", detach_params=True))
+        weight = th.exp((term.q - q_data) / awac_lambda).clamp_(AWAC_WEIGHT_MIN, AWAC_WEIGHT_MAX)
+    log_likelihood = world_model.raw_log_likelihood(latents, actions)
+    total = (term.weights * (-weight * log_likelihood).mean(dim=(1, 2))).mean()
+    zero = th.zeros_like(total)
+    return PolicyLoss(total, zero, zero, th.zeros((), dtype=th.bool, device=total.device),
+                      term.policy.log_prob.mean(), scale.value.clone(), {"awac_weight": weight.mean()})
+
+
+#: The policy objectives by name, and the reference config's ``actor_mode`` name of each.
+POLICY_OBJECTIVES: dict[str, str | None] = {
+    "tdmpcpc2": "residual",
+    "tdmpc2": "sac",
+    "tdmpc_bc": "bc_sac",
+    "tdmpc_bc_mean": None,  # the paper's Fig. 4a; not in the reference code
+    "bc": "bc",
+    "awac": "awac",
+}
+
+
+def resolve_policy_objective(name: str) -> str:
+    """The canonical objective name for ``name`` (also accepts the reference's ``actor_mode`` names)."""
+    if name in POLICY_OBJECTIVES:
+        return name
+    by_reference = {ref: ours for ours, ref in POLICY_OBJECTIVES.items() if ref is not None}
+    if name in by_reference:
+        return by_reference[name]
+    choices = ", ".join(f"{k!r}" + (f" (reference {v!r})" if v else "") for k, v in POLICY_OBJECTIVES.items())
+    raise ValueError(f"Unknown policy_objective {name!r}; choose one of {choices}.")

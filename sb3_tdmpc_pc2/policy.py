@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+import contextlib
+from collections.abc import Iterator
+from typing import Any, Callable, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -45,6 +47,12 @@ class TDMPCPolicy(BasePolicy):
     env's warm start and a change in batch size resets all of them. With ``use_planner=False`` the
     nominal policy pi acts instead (its mean when deterministic).
 
+    Deterministic planning is repeatable: with ``deterministic=True`` the planner's random draws (MPPI
+    samples, pi's proposals, Q heads, the elite choice) come from a generator seeded with
+    :attr:`DETERMINISTIC_PLAN_SEED` for the call, so the same observation, warm start and model give
+    the same action, and the global random state is left as it was. ``deterministic=False`` draws
+    from the global generator as usual.
+
     :param observation_space: flat ``Box`` observation space
     :param action_space: ``Box`` action space
     :param lr_schedule: learning-rate schedule
@@ -63,6 +71,9 @@ class TDMPCPolicy(BasePolicy):
     :param compile: ``torch.compile`` the MPPI plan and the losses (falls back to eager if compilation
         fails); the first calls then take a while, see :mod:`sb3_tdmpc_pc2.compile`
     """
+
+    #: Seed of the planner's random draws in a deterministic call (see the class docstring).
+    DETERMINISTIC_PLAN_SEED: ClassVar[int] = 0
 
     def __init__(
         self,
@@ -122,6 +133,7 @@ class TDMPCPolicy(BasePolicy):
             log_prob_convention=self.log_prob_convention,
         )
         self.scale = RunningScale(self.scale_tau)
+        self.log_prob_scale = RunningScale(self.scale_tau)  #: the BC objective's second scale (logged only)
         lr = lr_schedule(1)
         adam = _adam_kwargs(self.device)
         self.model_optimizer = th.optim.Adam(
@@ -178,12 +190,16 @@ class TDMPCPolicy(BasePolicy):
         warm_start: th.Tensor | None = None,
         episode_start: th.Tensor | np.ndarray | None = None,
         deterministic: bool = False,
+        use_planner: bool | None = None,
     ) -> Act:
-        """Decide for a batch of observations (``(n_envs, obs_dim)``), actions in [-1, 1]."""
+        """Decide for a batch of observations (``(n_envs, obs_dim)``), actions in [-1, 1].
+
+        :param use_planner: plan with MPPI (``True``) or act with pi (``False``); ``None``: ``self.use_planner``
+        """
         self.set_training_mode(False)  # no dropout while acting
         n_envs, action_dim = obs.shape[0], self.action_space.shape[0]
         z = self.world_model.encode(obs.float())
-        if not self.use_planner:
+        if not (self.use_planner if use_planner is None else use_planner):
             out = self.world_model.policy(z)
             action = out.mean_action if deterministic else out.action
             zeros = z.new_zeros(n_envs, self.horizon, action_dim)
@@ -195,11 +211,26 @@ class TDMPCPolicy(BasePolicy):
             warm_start = warm_start.to(z) * keep
         if self._plan_fn is None:
             self._plan_fn = maybe_compile(plan, self.compile, self.device)
+        if deterministic:
+            with self._fixed_rng():
+                result = self._plan_fn(self.world_model, z, warm_start, self.planner)
+            return Act(result.action, result.action, result.std, result.mean)
         result = self._plan_fn(self.world_model, z, warm_start, self.planner)
-        action = result.action
-        if not deterministic:
-            action = (action + result.std * th.randn_like(action)).clamp_(-1.0, 1.0)
+        action = (result.action + result.std * th.randn_like(result.action)).clamp_(-1.0, 1.0)
         return Act(action, result.action, result.std, result.mean)
+
+    @contextlib.contextmanager
+    def _fixed_rng(self) -> Iterator[None]:
+        """Run the block with the device's generator seeded to :attr:`DETERMINISTIC_PLAN_SEED`, then restore
+        its state: a deterministic plan depends only on (observation, warm start, model) and leaves the
+        global random stream (that training draws from) untouched."""
+        device = self.device
+        cuda = [device.index if device.index is not None else th.cuda.current_device()] if device.type == "cuda" else []
+        with th.random.fork_rng(devices=cuda, device_type="cuda"):
+            th.random.default_generator.manual_seed(self.DETERMINISTIC_PLAN_SEED)
+            if cuda:
+                th.cuda.default_generators[cuda[0]].manual_seed(self.DETERMINISTIC_PLAN_SEED)
+            yield
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
         return self.act(observation, deterministic=deterministic).action

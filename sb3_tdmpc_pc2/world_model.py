@@ -162,6 +162,17 @@ class WorldModel(nn.Module):
         log_prob = gaussian_log_prob(eps, log_std, self.log_prob_convention) - tanh_log_det_jacobian(action)
         return PolicyOutput(th.tanh(mu), action, log_prob, log_std)
 
+    def raw_log_likelihood(self, z: th.Tensor, action: th.Tensor) -> th.Tensor:
+        """``log pi(a | z)`` as the reference's ``log_pi_action`` (used by AWAC-MPC), shape ``(..., 1)``.
+
+        The Gaussian log-density (this model's convention) of ``action`` under pi's *raw* outputs: the
+        mean before tanh and the log-std before its bounds, ``eps = (a - mu) / (exp(log_std) + 1e-8)``;
+        no squash correction.
+        """
+        mu, raw_log_std = self.pi(z).chunk(2, dim=-1)
+        eps = (action - mu) / (raw_log_std.exp() + 1e-8)
+        return gaussian_log_prob(eps, raw_log_std, self.log_prob_convention)
+
     def random_q_heads(self, n: int = 2) -> th.Tensor:
         """``n`` distinct Q heads drawn uniformly, as a device tensor (no host synchronisation)."""
         perm = th.randperm(self.size.num_q, device=self.bins.device)

@@ -118,15 +118,38 @@ def test_predict_single_observation_and_bounds():
 def test_deterministic_returns_the_plan_mean_stochastic_adds_planner_noise():
     policy = make_policy()
     obs = th.randn(512, 3)
-    th.manual_seed(3)
     det = policy.act(obs, deterministic=True)
     th.testing.assert_close(det.action, det.mean)
-    eps = th.randn_like(det.action)  # the draw the stochastic decision makes after planning
-    th.manual_seed(3)
+    # A deterministic plan draws from a generator seeded with DETERMINISTIC_PLAN_SEED: a stochastic
+    # call with the global generator so seeded computes the same plan, then adds the planner noise.
+    th.manual_seed(policy.DETERMINISTIC_PLAN_SEED)
+    with th.no_grad():
+        plan(policy.world_model, policy.world_model.encode(obs), th.zeros(512, policy.horizon, 2), policy.planner)
+    eps = th.randn_like(det.action)  # the draw a stochastic decision makes after planning
+    th.manual_seed(policy.DETERMINISTIC_PLAN_SEED)
     sto = policy.act(obs, deterministic=False)
-    th.testing.assert_close(sto.mean, det.mean)  # same seed: same plan
+    th.testing.assert_close(sto.mean, det.mean)
     th.testing.assert_close(sto.action, (det.mean + det.std * eps).clamp(-1, 1))
     assert (sto.action - det.action).abs().mean() > 0.01
+
+
+def test_deterministic_planning_is_repeatable_and_leaves_the_global_rng_alone():
+    policy = make_policy()
+    obs, warm = th.randn(4, 3), th.rand(4, policy.horizon, 2) * 2 - 1
+    th.manual_seed(11)
+    before = th.get_rng_state()
+    first = policy.act(obs, warm, deterministic=True)
+    again = policy.act(obs, warm, deterministic=True)
+    assert th.equal(th.get_rng_state(), before)  # training's random stream is not consumed
+    th.testing.assert_close(again.action, first.action, rtol=0, atol=0)
+    th.testing.assert_close(again.warm_start, first.warm_start, rtol=0, atol=0)
+    other_state = policy.act(obs, th.zeros_like(warm), deterministic=True)
+    assert not th.equal(other_state.action, first.action)  # the warm start is part of the input
+    # SB3's predict, twice on the same observation and state: the same action.
+    actions = [policy.predict(obs.numpy(), state=warm.numpy(), deterministic=True)[0] for _ in range(2)]
+    np.testing.assert_array_equal(actions[0], actions[1])
+    stochastic = [policy.act(obs, warm, deterministic=False).action for _ in range(2)]
+    assert not th.equal(stochastic[0], stochastic[1])
 
 
 def test_use_planner_false_acts_with_the_nominal_policy():
