@@ -19,10 +19,18 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def compile_options(device: th.device | str | None) -> dict[str, Any]:
-    """Inductor options per device: on CPU the C++ wrapper, which calls the generated kernels without a
-    Python frame per kernel (a third faster again for the small models)."""
+    """Inductor options per device.
+
+    ``fallback_random``: random numbers come from PyTorch's own generators, as in eager mode, so the
+    compiled functions make the same draws as the eager ones (equal results for equal seeds, and
+    deterministic planning stays repeatable). On CPU, ``cpp_wrapper``: the generated kernels are called
+    from C++ rather than from a Python frame per kernel (a third faster again for the small models).
+    """
     device = th.device(device) if device is not None else th.device("cpu")
-    return {"cpp_wrapper": True} if device.type == "cpu" else {}
+    options: dict[str, Any] = {"fallback_random": True}
+    if device.type == "cpu":
+        options["cpp_wrapper"] = True
+    return options
 
 
 def maybe_compile(fn: F, enabled: bool, device: th.device | str | None = None) -> F:
@@ -45,7 +53,8 @@ def maybe_compile(fn: F, enabled: bool, device: th.device | str | None = None) -
         except Exception as error:  # noqa: BLE001 - any compiler failure falls back to eager
             warnings.warn(f"torch.compile of {fn.__name__} failed ({error!r}); running it eagerly.", stacklevel=2)
             current[0] = fn
+            call.fell_back = True  # type: ignore[attr-defined]
             return fn(*args, **kwargs)
 
-    call.compiled = True  # type: ignore[attr-defined]
+    call.fell_back = False  # type: ignore[attr-defined]
     return call  # type: ignore[return-value]

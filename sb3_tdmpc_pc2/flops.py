@@ -32,6 +32,7 @@ Update (batch ``B`` windows of ``H + 1`` steps, ``K`` = num_q heads, ``f`` = for
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.world_model import ModelSize, WorldModel
@@ -94,26 +95,68 @@ class NetworkShapes:
         return sum(i * o for net in nets for i, o in net) + self.num_q * sum(i * o for i, o in self.q)
 
 
+class Matmul(NamedTuple):
+    """``count`` products ``(m, k) @ (k, n)``: ``2 m k n`` FLOPs each."""
+
+    m: int
+    k: int
+    n: int
+    count: int = 1
+
+    @property
+    def flops(self) -> int:
+        return 2 * self.m * self.k * self.n * self.count
+
+
+def forward_matmuls(layers: Layers, rows: int, count: int = 1) -> list[Matmul]:
+    """The products of a forward pass of ``rows`` inputs, ``(rows, in) @ (in, out)`` per layer."""
+    return [Matmul(rows, i, o, count) for i, o in layers]
+
+
+def backward_matmuls(
+    layers: Layers, rows: int, weight_grad: bool = True, first_input_grad: bool = True, count: int = 1
+) -> list[Matmul]:
+    """The products of a backward pass: ``(in, rows) @ (rows, out)`` per weight gradient and
+    ``(rows, out) @ (out, in)`` per input gradient (see the module for which are needed)."""
+    products = [Matmul(i, rows, o, count) for i, o in layers] if weight_grad else []
+    input_grad_layers = layers if first_input_grad else layers[1:]
+    return products + [Matmul(rows, o, i, count) for i, o in input_grad_layers]
+
+
+def plan_matmuls(shapes: NetworkShapes, config: PlannerConfig, n_envs: int = 1) -> list[Matmul]:
+    """Every product of one MPPI planning call, computed plainly (per sample, per network, per head)."""
+    h, f = config.horizon, forward_matmuls
+    n, p = n_envs * config.num_samples, n_envs * config.num_pi_trajs
+    products = f(shapes.encoder, n_envs)
+    products += f(shapes.pi, p, h) + f(shapes.dynamics, p, h - 1)
+    per_iteration = f(shapes.dynamics, n, h) + f(shapes.reward, n, h) + f(shapes.pi, n) + f(shapes.q, n, 2)
+    return products + [m._replace(count=m.count * config.iterations) for m in per_iteration]
+
+
+def update_matmuls(shapes: NetworkShapes, batch_size: int = 256, horizon: int = 3) -> list[Matmul]:
+    """Every product of one world-model + policy update, computed plainly (see the module for the terms)."""
+    f, b, hb, k = forward_matmuls, backward_matmuls, horizon * batch_size, shapes.num_q
+    products = f(shapes.encoder, hb) + f(shapes.pi, hb) + f(shapes.q, hb, 2)  # targets
+    products += f(shapes.encoder, batch_size) + b(shapes.encoder, batch_size, first_input_grad=False)
+    for net in (shapes.dynamics, shapes.reward):
+        products += f(net, hb) + b(net, hb)
+    products += f(shapes.q, hb, k) + b(shapes.q, hb, count=k)  # value loss, every head
+    products += f(shapes.pi, hb) + b(shapes.pi, hb, first_input_grad=False)  # policy step
+    products += f(shapes.q, hb, 2) + b(shapes.q, hb, weight_grad=False, count=2)  # frozen heads
+    return products
+
+
 def plan_flops(shapes: NetworkShapes, config: PlannerConfig, n_envs: int = 1) -> int:
     """Canonical matmul FLOPs of one MPPI planning call for ``n_envs`` environments (see the module)."""
-    h, f = config.horizon, forward_flops
-    pi_rollout = config.num_pi_trajs * (h * f(shapes.pi, 1) + (h - 1) * f(shapes.dynamics, 1))
-    per_sample = h * (f(shapes.dynamics, 1) + f(shapes.reward, 1)) + f(shapes.pi, 1) + 2 * f(shapes.q, 1)
-    per_env = f(shapes.encoder, 1) + pi_rollout + config.iterations * config.num_samples * per_sample
-    return n_envs * per_env
+    return sum(m.flops for m in plan_matmuls(shapes, config, n_envs))
 
 
 def update_flops(shapes: NetworkShapes, batch_size: int = 256, horizon: int = 3) -> int:
     """Canonical matmul FLOPs of one world-model + policy update (see the module for the terms)."""
-    f, b = forward_flops, backward_flops
-    hb = horizon * batch_size
-    targets = f(shapes.encoder, hb) + f(shapes.pi, hb) + 2 * f(shapes.q, hb)
-    encoder = f(shapes.encoder, batch_size) + b(shapes.encoder, batch_size, first_input_grad=False)
-    rollout = sum(f(net, hb) + b(net, hb) for net in (shapes.dynamics, shapes.reward))
-    value = shapes.num_q * (f(shapes.q, hb) + b(shapes.q, hb))
-    policy = f(shapes.pi, hb) + b(shapes.pi, hb, first_input_grad=False)
-    policy += 2 * (f(shapes.q, hb) + b(shapes.q, hb, weight_grad=False))
-    return targets + encoder + rollout + value + policy
+    return sum(m.flops for m in update_matmuls(shapes, batch_size, horizon))
 
 
-__all__ = ["NetworkShapes", "backward_flops", "forward_flops", "mlp_layers", "plan_flops", "update_flops"]
+__all__ = [
+    "Matmul", "NetworkShapes", "backward_flops", "backward_matmuls", "forward_flops", "forward_matmuls", "mlp_layers",
+    "plan_flops", "plan_matmuls", "update_flops", "update_matmuls",
+]

@@ -153,8 +153,10 @@ def test_compile_flag_falls_back_to_eager_when_compilation_fails(world_model, mo
     weights = world_model.rollout_weights()
     projected = world_model.project_latent(z, weights)
     th.manual_seed(5)
+    assert not value_fn.fell_back
     with pytest.warns(UserWarning, match="running it eagerly"):
         fallback = value_fn(world_model, z, actions, 0.9, weights, projected)
+    assert value_fn.fell_back
     th.manual_seed(5)
     th.testing.assert_close(fallback, estimate_value_fast(world_model, z, actions, 0.9, weights, projected))
     assert compile_module.maybe_compile(estimate_value_fast, False) is estimate_value_fast
@@ -172,3 +174,63 @@ def test_dropout_drops_at_rate_p_and_keeps_the_mean():
     y.sum().backward()
     th.testing.assert_close(x.grad, y.detach())  # the gradient passes through the same mask
     assert dropout(x, 0.01, training=False) is x
+
+
+@pytest.mark.slow
+def test_compiled_plan_and_losses_equal_eager():
+    """The real torch.compile path (a C++ compiler is needed; skipped without one): same draws, same values."""
+    import shutil
+
+    from sb3_tdmpc_pc2.compile import maybe_compile
+    from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
+    from sb3_tdmpc_pc2.math import RunningScale
+    from sb3_tdmpc_pc2.planner import PlannerConfig, plan
+
+    if shutil.which("g++") is None and shutil.which("c++") is None:
+        pytest.skip("no C++ compiler for Inductor")
+    th.manual_seed(0)
+    model = WorldModel(5, 2, resolve_model_size(1, latent_dim=16, mlp_dim=32, enc_dim=32, num_q=3))
+    with th.no_grad():
+        for weight in model.q_ensemble.weights:
+            weight.normal_(0, 0.3)
+    config = PlannerConfig(num_samples=32, num_elites=4, num_pi_trajs=2, iterations=2)
+    z, warm = model.encode(th.randn(2, 5)), th.rand(2, 3, 2) * 2 - 1
+    model.eval()
+    th.manual_seed(1)
+    eager = plan(model, z, warm, config)
+    th.manual_seed(1)
+    compiled_plan = maybe_compile(plan, True)
+    compiled = compiled_plan(model, z, warm, config)
+    assert not compiled_plan.fell_back
+    for a, b in zip(eager, compiled):
+        th.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+
+    model.train()  # dropout on: its draws must match too
+    obs, actions = th.randn(4, 8, 5), th.rand(3, 8, 2) * 2 - 1
+    rewards, terminated = th.randn(3, 8, 1), th.zeros(3, 8, 1)
+    results = []
+    compiled_loss = maybe_compile(world_model_loss, True)
+    for fn in (world_model_loss, compiled_loss):
+        model.zero_grad(set_to_none=True)
+        th.manual_seed(2)
+        loss = fn(model, obs, actions, rewards, terminated, 0.99)
+        loss.total.backward()
+        grads = [p.grad.clone() for p in model.parameters() if p.grad is not None]
+        results.append((loss.total.detach(), grads, loss.latents.detach()))
+    assert not compiled_loss.fell_back
+    (eager_total, eager_grads, latents), (total, grads, _) = results
+    th.testing.assert_close(total, eager_total, rtol=1e-5, atol=1e-6)
+    assert len(grads) == len(eager_grads)
+    for g, e in zip(grads, eager_grads):
+        th.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
+    plan_mean, plan_std = th.rand(3, 8, 2) * 2 - 1, th.rand(3, 8, 2) + 0.05
+    values = []
+    compiled_policy_loss = maybe_compile(policy_loss, True)
+    for fn in (policy_loss, compiled_policy_loss):
+        scale = RunningScale(tau=0.5)
+        scale.value.fill_(3.0)
+        th.manual_seed(3)
+        values.append((fn(model, latents, plan_mean, plan_std, scale).total.detach(), scale.value.clone()))
+    assert not compiled_policy_loss.fell_back
+    th.testing.assert_close(values[1][0], values[0][0], rtol=1e-5, atol=1e-6)
+    th.testing.assert_close(values[1][1], values[0][1])
