@@ -51,11 +51,64 @@ def mish(x: th.Tensor) -> th.Tensor:
     return th.addcmul(x, x, r, value=-2.0)
 
 
+def _sparse_dropout_mask(x: th.Tensor, p: float) -> th.Tensor:
+    """Flat indices of the dropped entries of ``x``: each entry independently with probability ``p``.
+
+    The gaps between consecutive dropped entries of a Bernoulli(p) sequence are Geometric(p), so drawing
+    the gaps costs about ``p * numel`` draws instead of one per entry.
+    """
+    n = x.numel()
+    expected = n * p
+    count = int(expected + 6.0 * math.sqrt(expected + 1.0)) + 16
+    gaps = th.empty(count, dtype=th.float64, device=x.device).geometric_(p)  # integer sums exact to 2^53
+    positions = gaps.cumsum_(0)
+    while positions[-1] < n:  # rare: not enough gaps drawn to cover the tensor
+        more = th.empty(count, dtype=th.float64, device=x.device).geometric_(p).cumsum_(0).add_(positions[-1])
+        positions = th.cat([positions, more])
+    positions = positions.sub_(1.0)
+    return positions[positions < n].long()
+
+
+class _SparseDropout(th.autograd.Function):
+    """Inverted dropout with the dropped entries drawn sparsely (see :func:`_sparse_dropout_mask`).
+
+    The output is allocated dense in the input's memory layout (``empty_like``), and the entries are
+    dropped by their position in memory (any fixed order of the entries gives the same distribution);
+    the backward zeroes the gradient at the same positions of a tensor of the same layout.
+    """
+
+    @staticmethod
+    def forward(ctx, x: th.Tensor, p: float) -> th.Tensor:  # type: ignore[override]
+        scale = 1.0 / (1.0 - p)
+        out = th.empty_like(x)
+        th.mul(x, scale, out=out)
+        dropped = _sparse_dropout_mask(out, p)
+        out.as_strided((out.numel(),), (1,)).index_fill_(0, dropped, 0.0)
+        ctx.save_for_backward(dropped)
+        ctx.scale, ctx.layout = scale, (out.shape, out.stride())
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]
+        (dropped,) = ctx.saved_tensors
+        out = th.empty_strided(*ctx.layout, dtype=grad.dtype, device=grad.device)
+        th.mul(grad, ctx.scale, out=out)
+        out.as_strided((out.numel(),), (1,)).index_fill_(0, dropped, 0.0)
+        return out, None
+
+
 def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
-    """Inverted dropout, as ``F.dropout``, from a uniform draw: about twice as fast on CPU, where
-    ``F.dropout``'s Bernoulli sampling and rescaling dominate the Q ensemble's first layer."""
+    """Inverted dropout, as ``F.dropout`` (each entry zeroed with probability ``p``, the rest scaled by
+    ``1 / (1 - p)``).
+
+    On CPU, outside ``torch.compile``, the dropped entries are drawn sparsely, one Geometric draw per
+    dropped entry (``F.dropout``'s per-entry Bernoulli draws dominate the Q ensemble's first layer
+    there); elsewhere from one uniform draw per entry, which Inductor fuses with the mask.
+    """
     if not training or p == 0.0:
         return x
+    if x.device.type == "cpu" and not th.compiler.is_compiling():
+        return _SparseDropout.apply(x, p)
     keep = th.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))
     return x * keep
 

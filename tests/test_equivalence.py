@@ -135,7 +135,9 @@ def test_batched_value_estimate_equals_each_env_alone(world_model, monkeypatch):
         single = estimate_value_fast(world_model, z_env, a_env, 0.9, weights, world_model.project_latent(z_env, weights))
         monkeypatch.undo()
         monkeypatch.setattr(world_model, "random_q_heads", lambda n=2: th.tensor([1, 3]))
-        th.testing.assert_close(single[0], batched[env], **TOL)
+        # Matmul rounding differs with the batch shape (~1e-7 relative per layer), and symexp of the
+        # decoded rewards and values amplifies it: 1e-4 relative, where a wrong env would be off by O(1).
+        th.testing.assert_close(single[0], batched[env], atol=1e-5, rtol=1e-4)
 
 
 def test_compile_flag_falls_back_to_eager_when_compilation_fails(world_model, monkeypatch):
@@ -234,3 +236,22 @@ def test_compiled_plan_and_losses_equal_eager():
     assert not compiled_policy_loss.fell_back
     th.testing.assert_close(values[1][0], values[0][0], rtol=1e-5, atol=1e-6)
     th.testing.assert_close(values[1][1], values[0][1])
+
+
+def test_sparse_dropout_masks_the_same_entries_forward_and_backward_in_any_layout():
+    from sb3_tdmpc_pc2.layers import dropout
+
+    th.manual_seed(8)
+    base = th.randn(300, 2, 700)
+    x = base.transpose(0, 1).requires_grad_()  # permuted, as the Q ensemble's first layer
+    assert not x.is_contiguous()
+    y = dropout(x, 0.05)
+    dropped = y == 0
+    assert abs(dropped.float().mean().item() - 0.05) < 5 * (0.05 * 0.95 / x.numel()) ** 0.5
+    th.testing.assert_close(y[~dropped], x[~dropped] / 0.95)
+    upstream = th.randn_like(y)
+    (y * upstream).sum().backward()
+    th.testing.assert_close(x.grad, th.where(dropped, 0.0, upstream / 0.95))
+    # Entry by entry independent: the dropped share of each row is binomial, no row all kept or all dropped.
+    rows = dropped.reshape(-1, 700).float().mean(1)
+    assert rows.min() > 0.0 and rows.max() < 0.2
