@@ -11,6 +11,8 @@ This package never imports :mod:`sb3_tdmpc_pc2`; the algorithm package imports i
 
 from __future__ import annotations
 
+import multiprocessing.forkserver
+
 from envs import dmc, h1hand
 
 __all__ = ["list_envs", "register_envs"]
@@ -31,4 +33,17 @@ def list_envs(suite: str | None = None) -> list[str]:
     return [env_id for name in chosen for env_id in suites[name]()]
 
 
+def _preload_in_forkserver() -> None:
+    """Have multiprocessing's fork server import this package, so that ``SubprocVecEnv`` workers know
+    our IDs even when the main module does not import it (notebooks, pytest, ``python -c``).
+
+    Workers started with ``spawn`` re-import only the main module: there, import ``envs`` (or
+    ``sb3_tdmpc_pc2``) at the top of the script, or make ``"envs:<ID>"``, which imports it first.
+    """
+    preload = getattr(getattr(multiprocessing.forkserver, "_forkserver", None), "_preload_modules", None)
+    if isinstance(preload, list) and __name__ not in preload:
+        multiprocessing.forkserver.set_forkserver_preload([*preload, __name__])
+
+
 register_envs()
+_preload_in_forkserver()

@@ -266,10 +266,10 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def _episode_length(env: VecEnv, need: bool) -> int | None:
         """The time limit of the env: its spec, a TimeLimit wrapper, or the env's own ``episode_length``."""
         for attr in ("spec", "_max_episode_steps", "episode_length"):
-            try:
-                value = env.get_attr(attr, indices=0)[0]
-            except AttributeError:
+            # has_attr first: a missing attribute kills a SubprocVecEnv worker instead of raising here.
+            if not env.has_attr(attr):
                 continue
+            value = env.get_attr(attr, indices=0)[0]
             value = getattr(value, "max_episode_steps", value)
             if isinstance(value, (int, np.integer)) and value > 0:
                 return int(value)

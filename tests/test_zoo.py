@@ -181,3 +181,12 @@ def test_sampler_keeps_the_population_consistent():
         assert 1 <= params["num_elites"] <= params["num_samples"] and params["num_pi_trajs"] < params["num_samples"]
         assert set(params) <= set(inspect.signature(TDMPCPC2).parameters)
     assert sample_tdmpc_params(optuna.trial.FixedTrial({**trial.params, "num_samples": 512}), 1, 1, {})["num_elites"] == 64
+
+
+def test_train_with_subprocess_envs(tmp_path):
+    """``--vec-env subproc`` on a DMControl ID (whose spec has no time limit: it is read through the workers)."""
+    logs = tmp_path / "logs"
+    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "300", "-f", str(logs), "--eval-freq", "-1",
+          "--vec-env", "subproc", *COMMON, "--hyperparams", *TINY, "n_envs:2"])
+    model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_1" / f"{ENV}.zip")
+    assert model.num_timesteps == 300 and model.n_envs == 2 and model.gamma == pytest.approx(0.99)

@@ -1,0 +1,29 @@
+"""What a new user hits (issue #10): subprocess envs, continuing a loaded model, feedback, presets, errors."""
+
+from __future__ import annotations
+
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
+from sb3_tdmpc_pc2 import TDMPCPC2
+
+#: Small enough for subprocess tests: one MPPI iteration, a short seed phase.
+SUBPROC_KWARGS = dict(
+    learning_starts=100, pretrain_steps=10, batch_size=16, buffer_size=2000, num_samples=16, num_elites=4,
+    num_pi_trajs=2, iterations=1, policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
+)
+
+
+@pytest.mark.parametrize(("env_id", "discount"), [("cartpole-swingup", 0.99), ("h1hand-stand", 0.995), ("Pendulum-v1", 0.975)])
+def test_subproc_vec_env_learns(env_id, discount):
+    env = make_vec_env(env_id, n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    try:
+        model = TDMPCPC2(env, seed=0, **SUBPROC_KWARGS)
+        assert model.gamma == pytest.approx(discount)  # the time limit read through the workers
+        model.learn(300)
+        assert model.num_timesteps == 300 and model.replay_buffer.size() == 150
+        # the burst once 100 steps are in (at step 102: 2 envs), then one update per transition
+        assert model._n_updates == 10 + (300 - 102)
+    finally:
+        env.close()
