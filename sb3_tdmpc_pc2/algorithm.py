@@ -409,7 +409,30 @@ class TDMPCPC2(OffPolicyAlgorithm):
             for group in optimizer.param_groups:
                 group["lr"] = lr * group.get("lr_scale", 1.0)
 
+    def _replay_buffer_ready(self, batch_size: int) -> bool:
+        """Whether the buffer holds enough steps to sample a batch of windows.
+
+        Each env's stream needs ``horizon + batch_size / n_envs`` steps (the windows of ``horizon + 1``
+        steps that one batch draws). This is not the case after loading a model without its replay
+        buffer (rl-zoo3's ``--trained-agent``), or with ``learning_starts`` below it: updates then wait,
+        and resume at the usual rate without a burst. Logged once per wait.
+        """
+        needed = self.horizon + -(-batch_size // self.n_envs)
+        stored = self.replay_buffer.size()
+        if stored >= needed:
+            self._announced_wait = False
+            return True
+        if not getattr(self, "_announced_wait", False):
+            self._announced_wait = True
+            self.logger.info(
+                f"The replay buffer holds {stored} steps per env: updates wait until it holds {needed} "
+                f"(horizon + batch_size / n_envs), then continue at one update per step."
+            )
+        return False
+
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        if not self._replay_buffer_ready(batch_size):
+            return
         if not self._pretrained:
             # The seed-phase burst: as many updates as seed steps, at once.
             gradient_steps = self.pretrain_steps if self.pretrain_steps is not None else max(self.learning_starts, 1)
@@ -517,6 +540,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_last_plan_mean",
             "_last_plan_std",
             "_plan_std_log",
+            "_announced_wait",
             "_world_model_loss",
             "_policy_loss",
         ]

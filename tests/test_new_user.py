@@ -27,3 +27,18 @@ def test_subproc_vec_env_learns(env_id, discount):
         assert model._n_updates == 10 + (300 - 102)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("steps", [50, 500])
+def test_continue_a_loaded_model_without_its_replay_buffer(tmp_path, tiny_kwargs, steps, capsys):
+    model = TDMPCPC2("Pendulum-v1", seed=0, **tiny_kwargs)
+    model.learn(150)
+    model.save(tmp_path / "model")
+    loaded = TDMPCPC2.load(tmp_path / "model.zip", verbose=1)  # no replay buffer: rl-zoo3's --trained-agent
+    loaded.set_env(make_vec_env("Pendulum-v1", seed=1))
+    before = loaded._n_updates
+    loaded.learn(steps, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 150 + steps
+    # Updates wait until the buffer holds horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
+    assert loaded._n_updates == before + steps - 18
+    assert capsys.readouterr().out.count("updates wait until it holds 19") == 1  # said once

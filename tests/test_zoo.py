@@ -190,3 +190,16 @@ def test_train_with_subprocess_envs(tmp_path):
           "--vec-env", "subproc", *COMMON, "--hyperparams", *TINY, "n_envs:2"])
     model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_1" / f"{ENV}.zip")
     assert model.num_timesteps == 300 and model.n_envs == 2 and model.gamma == pytest.approx(0.99)
+
+
+def test_continue_training_a_model_saved_without_its_replay_buffer(tmp_path):
+    logs = tmp_path / "logs"
+    args = ["--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "--eval-freq", "-1", *COMMON, "--hyperparams", *TINY]
+    main(["train", "-n", "150", *args])
+    first = logs / "tdmpcpc2" / f"{ENV}_1" / f"{ENV}.zip"
+    assert not (first.parent / "replay_buffer.pkl").exists()
+    # rl-zoo3 restarts the step count; learning_starts:0 continues with the planner at once, on an empty buffer.
+    main(["train", "-n", "100", "--trained-agent", str(first), *args, "learning_starts:0"])
+    model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_2" / f"{ENV}.zip")
+    # Updates waited for horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
+    assert model.num_timesteps == 100 and model._n_updates == TDMPCPC2.load(first)._n_updates + 100 - 18
