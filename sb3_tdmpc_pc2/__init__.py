@@ -6,12 +6,14 @@ from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.callbacks import ValueBiasCallback
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
+from sb3_tdmpc_pc2.presets import PRESETS, get_preset
 from sb3_tdmpc_pc2.world_model import MODEL_SIZES, WorldModel
 
 __version__ = "0.1.0"
 
 __all__ = [
     "MODEL_SIZES",
+    "PRESETS",
     "PlannerConfig",
     "PlannerReplayBuffer",
     "TDMPC2",
@@ -20,4 +22,5 @@ __all__ = [
     "TrajectorySamples",
     "ValueBiasCallback",
     "WorldModel",
+    "get_preset",
 ]

@@ -1,8 +1,9 @@
 """``python -m sb3_tdmpc_pc2``: a short TD-M(PC)^2 training run on one env, then an evaluation.
 
-Example: ``python -m sb3_tdmpc_pc2 --env Pendulum-v1 --timesteps 5000 --tiny`` (a tiny model and planner
-that swings the pendulum up in about a minute on a CPU; without ``--tiny`` the paper's settings are used).
-For full experiments use the rl-zoo3 front end, ``python -m sb3_tdmpc_pc2.zoo``.
+Example: ``python -m sb3_tdmpc_pc2 --env Pendulum-v1 --timesteps 5000 --tiny`` (the ``cpu-demo`` preset: a
+tiny model and planner that swing the pendulum up in about a minute on a CPU; without it the paper's
+settings are used, at ``--model-size``). For full experiments use the rl-zoo3 front end,
+``python -m sb3_tdmpc_pc2.zoo``.
 """
 
 from __future__ import annotations
@@ -13,18 +14,13 @@ import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.presets import PRESETS
 
 
-#: A configuration small enough to learn Pendulum-v1 in a minute or two on a CPU.
-TINY = dict(
-    batch_size=64,
-    num_samples=64,
-    num_elites=8,
-    num_pi_trajs=4,
-    iterations=3,
-    pretrain_steps=300,
-    policy_kwargs=dict(latent_dim=32, mlp_dim=64, enc_dim=64, num_q=2),
-)
+def default_threads(model_size: int, preset: str | None) -> int | None:
+    """Torch threads for a CPU run: 1 for the small models (a preset, or the 1M size), whose matrix products
+    are too small to split across cores; ``None`` (torch's default, one per core) from the 5M size up."""
+    return 1 if preset is not None or model_size <= 1 else None
 
 
 def main(argv: list[str] | None = None) -> float:
@@ -32,22 +28,28 @@ def main(argv: list[str] | None = None) -> float:
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium ID, e.g. Pendulum-v1, cartpole-swingup, h1hand-run")
     parser.add_argument("--algo", choices=["tdmpcpc2", "tdmpc2"], default="tdmpcpc2")
     parser.add_argument("--timesteps", type=int, default=3000)
-    parser.add_argument("--model-size", type=int, default=1, choices=[1, 5, 19, 48, 317])
+    parser.add_argument("--model-size", type=int, default=None, choices=[1, 5, 19, 48, 317],
+                        help="world-model size (default: 1, or the preset's)")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="a named configuration (see presets.py)")
+    parser.add_argument("--tiny", action="store_true", help="the 'cpu-demo' preset: a tiny model and planner")
     parser.add_argument("--learning-starts", type=int, default=None, help="seed steps (default max(1000, 5 L))")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (default: 1 for a preset or --model-size 1, else one per core)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
     parser.add_argument("--eval-episodes", type=int, default=3)
-    parser.add_argument("--tiny", action="store_true", help="a tiny model and planner, for a quick CPU demo")
     parser.add_argument("--save", default=None, help="save the trained model to this path")
     parser.add_argument("--no-progress-bar", action="store_true")
     args = parser.parse_args(argv)
 
+    preset = "cpu-demo" if args.tiny else args.preset
+    kwargs = {} if args.model_size is None and preset is not None else {"model_size": args.model_size or 1}
+    threads = args.threads if args.threads is not None else default_threads(kwargs.get("model_size", 1), preset)
+    if threads is not None:
+        th.set_num_threads(threads)
     algo = TDMPCPC2 if args.algo == "tdmpcpc2" else TDMPC2
-    kwargs = TINY if args.tiny else {}
-    if args.tiny:
-        th.set_num_threads(1)  # tiny networks: one thread is faster than several
-    model = algo(args.env, model_size=args.model_size, learning_starts=args.learning_starts, seed=args.seed,
-                 device=args.device, verbose=1, **kwargs)
+    model = algo(args.env, preset=preset, learning_starts=args.learning_starts, seed=args.seed, device=args.device,
+                 verbose=1, **kwargs)
     model.learn(args.timesteps, progress_bar=not args.no_progress_bar)
     mean_reward, std_reward = evaluate_policy(model, model.get_env(), n_eval_episodes=args.eval_episodes)
     print(f"{args.algo} on {args.env} after {model.num_timesteps} steps: mean return {mean_reward:.1f} +/- {std_reward:.1f}")

@@ -30,6 +30,7 @@ from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
 from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
+from sb3_tdmpc_pc2.presets import accepts_preset
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
 
@@ -99,6 +100,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
     :param vmin: lowest bin (symlog space)
     :param vmax: highest bin (symlog space)
     :param model_size: world-model preset (1, 5, 19, 48, 317); sizes in ``policy_kwargs`` override it
+    :param preset: a named configuration from :data:`sb3_tdmpc_pc2.presets.PRESETS` (``"cpu-demo"``); the
+        keywords given explicitly override its values
     :param episodic: ``True``: true terminations do not bootstrap; ``False``: bootstrap through them
         (the reference code, for faithful reproductions)
     :param replay_buffer_class: ``PlannerReplayBuffer`` or a subclass
@@ -118,6 +121,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
     policy: TDMPCPolicy
     replay_buffer: PlannerReplayBuffer
 
+    @accepts_preset
     def __init__(
         self,
         policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy",
@@ -152,6 +156,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         vmin: float = -10.0,
         vmax: float = 10.0,
         model_size: int = 5,
+        preset: str | None = None,  # resolved by @accepts_preset before this body runs
         episodic: bool = True,
         replay_buffer_class: type[PlannerReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,

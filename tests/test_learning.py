@@ -4,13 +4,12 @@ import pytest
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_tdmpc_pc2 import TDMPCPC2
-from sb3_tdmpc_pc2.__main__ import TINY
 
 
 @pytest.mark.slow
 def test_tiny_tdmpcpc2_swings_up_pendulum_within_5k_steps():
     # Random actions score about -1200 on Pendulum-v1; a swing-up policy scores about -150.
-    model = TDMPCPC2("Pendulum-v1", seed=0, **TINY)  # the README demo's configuration
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo", seed=0)  # the README demo's configuration
     model.learn(5000)
     mean_return, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=5)
     assert mean_return > -400

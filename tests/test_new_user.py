@@ -42,3 +42,31 @@ def test_continue_a_loaded_model_without_its_replay_buffer(tmp_path, tiny_kwargs
     # Updates wait until the buffer holds horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
     assert loaded._n_updates == before + steps - 18
     assert capsys.readouterr().out.count("updates wait until it holds 19") == 1  # said once
+
+
+def test_preset_with_explicit_overrides():
+    from sb3_tdmpc_pc2 import TDMPC2
+    from sb3_tdmpc_pc2.presets import PRESETS
+
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo")
+    demo = PRESETS["cpu-demo"]
+    assert (model.batch_size, model.num_samples, model.pretrain_steps) == (64, 64, 300) == tuple(
+        demo[k] for k in ("batch_size", "num_samples", "pretrain_steps"))
+    assert model.policy.size.latent_dim == 32 and model.planner_config.iterations == 3
+    # Explicit keywords win, even when equal to the constructor's default; policy_kwargs merge key by key.
+    model = TDMPC2("Pendulum-v1", preset="cpu-demo", batch_size=256, policy_kwargs=dict(num_q=3))
+    assert model.batch_size == 256 and model.prior_coef == 0.0 and model.num_samples == 64
+    assert (model.policy.size.latent_dim, model.policy.size.num_q) == (32, 3)
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo", model_size=1)  # an explicit size replaces the preset's
+    assert model.policy.size.latent_dim == 128 and model.num_samples == 64
+    assert PRESETS["cpu-demo"] == demo and demo["policy_kwargs"]["latent_dim"] == 32  # the preset is not mutated
+    with pytest.raises(ValueError, match="cpu-demo"):
+        TDMPCPC2("Pendulum-v1", preset="gpu-demo")
+
+
+def test_cli_tiny_is_the_cpu_demo_preset(tmp_path):
+    from sb3_tdmpc_pc2.__main__ import main
+
+    main(["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")])
+    model = TDMPCPC2.load(tmp_path / "m.zip")
+    assert model.num_samples == 64 and model.policy.size.latent_dim == 32 and model.pretrain_steps == 300
