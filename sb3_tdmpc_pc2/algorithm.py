@@ -6,6 +6,7 @@ import io
 import os
 import pathlib
 import tempfile
+import warnings
 from collections import defaultdict
 from collections.abc import Iterable
 from copy import deepcopy
@@ -31,6 +32,7 @@ from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
 from sb3_tdmpc_pc2.presets import accepts_preset
+from sb3_tdmpc_pc2.progress import BurstProgress
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
 
@@ -349,6 +351,13 @@ class TDMPCPC2(OffPolicyAlgorithm):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
             self._reset_rollout_state()  # the env was reset: start fresh episodes
+        if self._total_timesteps <= self.learning_starts:
+            warnings.warn(
+                f"learn() stops at step {self._total_timesteps}, within the seed phase (learning_starts = "
+                f"{self.learning_starts} random steps): nothing will be learned. Train for more than "
+                f"{self.learning_starts} steps, or pass a smaller `learning_starts=`.",
+                stacklevel=4,
+            )
         return result
 
     # ------------------------------------------------------------------ collection
@@ -438,7 +447,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         if not self._replay_buffer_ready(batch_size):
             return
-        if not self._pretrained:
+        burst = not self._pretrained
+        if burst:
             # The seed-phase burst: as many updates as seed steps, at once.
             gradient_steps = self.pretrain_steps if self.pretrain_steps is not None else max(self.learning_starts, 1)
             self._pretrained = True
@@ -447,9 +457,17 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.policy.model_optimizer, self.policy.pi_optimizer])
         stats: dict[str, list[th.Tensor]] = defaultdict(list)
-        for _ in range(gradient_steps):
+        progress = None
+        if burst:
+            progress = BurstProgress(gradient_steps, self.logger, self.num_timesteps, self._n_updates, self.verbose,
+                                     progress_bar=getattr(self, "_show_progress_bar", False))
+        for done in range(1, gradient_steps + 1):
             for key, value in self._update(batch_size).items():
                 stats[key].append(value.detach())
+            if progress is not None:
+                progress.update(done, stats)
+        if progress is not None:
+            progress.close()
         self.policy.set_training_mode(False)
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -526,6 +544,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfTDMPCPC2:
+        self._show_progress_bar = progress_bar  # the pretraining burst shows its own bar
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -546,6 +565,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_last_plan_std",
             "_plan_std_log",
             "_announced_wait",
+            "_show_progress_bar",
             "_world_model_loss",
             "_policy_loss",
         ]

@@ -70,3 +70,33 @@ def test_cli_tiny_is_the_cpu_demo_preset(tmp_path):
     main(["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")])
     model = TDMPCPC2.load(tmp_path / "m.zip")
     assert model.num_samples == 64 and model.policy.size.latent_dim == 32 and model.pretrain_steps == 300
+
+
+def test_learning_only_seed_steps_warns(tiny_kwargs):
+    model = TDMPCPC2("Pendulum-v1", **tiny_kwargs)  # learning_starts=100
+    with pytest.warns(UserWarning, match=r"within the seed phase \(learning_starts = 100") as record:
+        model.learn(100)
+    assert record[0].filename == __file__  # points at the caller's learn()
+    assert model._n_updates == 0
+
+
+def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kwargs, capsys, monkeypatch):
+    from stable_baselines3.common.logger import configure
+
+    from sb3_tdmpc_pc2.progress import BurstProgress
+
+    monkeypatch.setattr(BurstProgress, "min_interval", 0.0)
+    model = TDMPCPC2("Pendulum-v1", verbose=1, **{**tiny_kwargs, "pretrain_steps": 40})
+    model.set_logger(configure(str(tmp_path), ["stdout", "csv"]))
+    model.learn(101, progress_bar=True)  # the burst at step 101, nothing after it
+    out = capsys.readouterr().out
+    lines = [line for line in out.splitlines() if line.startswith("Pretraining burst: ")]
+    assert lines[0] == "Pretraining burst: 40 updates on the seed data before collection continues."
+    assert [line.split(" updates,")[0] for line in lines[1:]] == [f"Pretraining burst: {n}/40" for n in range(2, 41, 2)]
+    assert "updates/s, about" in lines[-2] and lines[-2].endswith("left") and "updates/s, done in" in lines[-1]
+    import pandas as pd
+
+    log = pd.read_csv(tmp_path / "progress.csv")
+    burst = log.dropna(subset=["train/burst_updates"])  # a row per report, during the burst
+    assert burst["train/burst_updates"].tolist() == list(range(2, 41, 2))
+    assert burst["train/consistency_loss"].notna().all() and (burst["train/burst_updates_per_s"] > 0).all()
