@@ -23,7 +23,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_vec_wrapper
 
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer
 from sb3_tdmpc_pc2.compile import maybe_compile
@@ -41,6 +42,25 @@ def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
     """The file SB3 would write for ``path`` (it appends ``suffix`` when the name has none)."""
     path = pathlib.Path(path)
     return path if path.suffix else path.with_suffix(suffix)
+
+
+def _env_name(env: Any) -> str:
+    """The env's ID if it has one (``'Pendulum-v1'``), else its class name, for error messages."""
+    spec = None
+    if isinstance(env, VecEnv):
+        spec = env.get_attr("spec", indices=0)[0] if env.has_attr("spec") else None
+    elif isinstance(env, gym.Env):
+        spec = env.spec
+    return repr(spec.id) if spec is not None else type(getattr(env, "unwrapped", env)).__name__
+
+
+def _space_mismatch(source: str, observation_space: spaces.Space, action_space: spaces.Space, env: Any) -> ValueError:
+    """The error for an env whose spaces differ from the model's."""
+    return ValueError(
+        f"The env {_env_name(env)} does not fit {source}: the model has observation space {observation_space} and "
+        f"action space {action_space}, the env has {env.observation_space} and {env.action_space}. Use an env with "
+        "the model's spaces (the ID it was trained on, with the same wrappers), or load without `env=` to only predict."
+    )
 
 
 def _write_atomically(path: pathlib.Path, write: Any) -> None:
@@ -205,7 +225,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.episodic = episodic
         self._validate_hyperparameters()
         if self.env is not None:
-            self._check_spaces(self.observation_space, self.action_space)
+            transposed = unwrap_vec_wrapper(self.env, VecTransposeImage)  # report the env's own image shape
+            own_space = transposed.venv.observation_space if transposed is not None else self.observation_space
+            self._check_spaces(own_space, self.action_space)
             if _init_setup_model:
                 episode_length = None
                 if discount is None or learning_starts is None:
@@ -592,9 +614,25 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     @classmethod
     def load(cls, path, env: GymEnv | None = None, **kwargs):  # type: ignore[override]
-        model = super().load(path, env=env, **kwargs)
+        try:
+            model = super().load(path, env=env, **kwargs)
+        except ValueError as error:
+            if env is None or "spaces do not match" not in str(error):
+                raise
+            data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=kwargs.get("custom_objects"))
+            assert data is not None
+            raise _space_mismatch(f"the model saved at {path}", data["observation_space"], data["action_space"], env) from error
         model._pretrained = model._n_updates > 0
         return model
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Set the env to learn on, as SB3 does; an env with other spaces is refused with both spaces named."""
+        try:
+            super().set_env(env, force_reset)
+        except ValueError as error:
+            if "spaces do not match" not in str(error):
+                raise
+            raise _space_mismatch("this model", self.observation_space, self.action_space, env) from error
 
 
 class TDMPC2(TDMPCPC2):

@@ -100,3 +100,27 @@ def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kw
     burst = log.dropna(subset=["train/burst_updates"])  # a row per report, during the burst
     assert burst["train/burst_updates"].tolist() == list(range(2, 41, 2))
     assert burst["train/consistency_loss"].notna().all() and (burst["train/burst_updates_per_s"] > 0).all()
+
+
+def test_load_or_set_env_with_other_spaces_names_both_and_the_env(tmp_path, tiny_kwargs):
+    import gymnasium as gym
+
+    TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
+    message = (r"The env 'MountainCarContinuous-v0' does not fit the model saved at .*m\.zip: the model has observation "
+               r"space Box\(\[-1\. -1\. -8\.\], \[1\. 1\. 8\.\], \(3,\), float32\) .* the env has Box\(.*\(2,\), float32\)")
+    with pytest.raises(ValueError, match=message):
+        TDMPCPC2.load(tmp_path / "m.zip", env=gym.make("MountainCarContinuous-v0"))
+    model = TDMPCPC2.load(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match=r"The env 'MountainCarContinuous-v0' does not fit this model: .*\(3,\).*\(2,\)"):
+        model.set_env(make_vec_env("MountainCarContinuous-v0"))
+
+
+def test_image_observations_are_reported_with_the_envs_own_shape():
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make("Pendulum-v1")
+    env.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    with pytest.raises(TypeError, match=r"\(64, 64, 3\)") as error:
+        TDMPCPC2(env)
+    assert "(3, 64, 64)" not in str(error.value)  # not SB3's transposed view

@@ -131,7 +131,7 @@ def test_save_load_predicts_identically_and_continues_training(tmp_path, tiny_kw
 def test_load_with_mismatched_env_is_refused(tmp_path, tiny_kwargs):
     model = TDMPCPC2("Pendulum-v1", **tiny_kwargs)
     model.save(tmp_path / "m")
-    with pytest.raises(ValueError, match="spaces do not match"):
+    with pytest.raises(ValueError, match="does not fit the model saved at"):
         TDMPCPC2.load(tmp_path / "m.zip", env=gym.make("MountainCarContinuous-v0"))
 
 
