@@ -1,6 +1,6 @@
 """TD-M(PC)^2 and TD-MPC2 as Stable-Baselines3 algorithms. Importing this package registers the envs."""
 
-import envs as _envs  # noqa: F401  (registers the Gymnasium IDs)
+from sb3_tdmpc_pc2._envs_import import import_envs as _import_envs
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.callbacks import ValueBiasCallback
@@ -8,6 +8,8 @@ from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
 from sb3_tdmpc_pc2.presets import PRESETS, get_preset
 from sb3_tdmpc_pc2.world_model import MODEL_SIZES, WorldModel
+
+_import_envs()  # registers the Gymnasium IDs; refuses a foreign `envs` module that shadows ours
 
 __version__ = "0.1.0"
 

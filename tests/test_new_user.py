@@ -124,3 +124,36 @@ def test_image_observations_are_reported_with_the_envs_own_shape():
     with pytest.raises(TypeError, match=r"\(64, 64, 3\)") as error:
         TDMPCPC2(env)
     assert "(3, 64, 64)" not in str(error.value)  # not SB3's transposed view
+
+
+def test_a_foreign_envs_package_is_refused_with_both_paths(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import sb3_tdmpc_pc2
+
+    root = Path(sb3_tdmpc_pc2.__file__).resolve().parents[1]
+    (tmp_path / "envs").mkdir()
+    (tmp_path / "envs" / "__init__.py").write_text("MY_OWN_ENVS = True\n")  # a user's own envs package in the cwd
+    result = subprocess.run([sys.executable, "-c", "import sb3_tdmpc_pc2"], cwd=tmp_path, capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": str(root)})
+    assert result.returncode != 0
+    error = result.stderr.strip().splitlines()[-1]
+    assert error.startswith(f"ImportError: Another module named 'envs' ({(tmp_path / 'envs').resolve()}) shadows sb3_tdmpc_pc2's "
+                            f"environment package ({root / 'envs'})") and "Rename your 'envs' folder" in error
+
+
+def test_module_qualified_ids_need_no_import():
+    """Gymnasium >= 1.0 has no plugin entry points: ``"envs:ID"`` imports our package as it makes the env."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import envs
+
+    code = "import gymnasium as gym; env = gym.make('envs:h1hand-run'); print(env.spec.id, env.observation_space.shape)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                            cwd=Path(envs.__file__).parents[1])
+    assert result.stdout.split() == ["h1hand-run", "(151,)"]
