@@ -43,7 +43,32 @@ def _config_dir() -> Path:
 
 #: The folder of our rl-zoo3 hyperparameter files (``{algo}.yml``).
 CONFIG_DIR = _config_dir()
-SCRIPTS = ("train", "enjoy", "record_video")
+#: rl-zoo3's scripts, with what each does.
+SCRIPTS = {
+    "train": "train an agent (hyperparameters from zoo_configs/ALGO.yml), or tune them with --optimize",
+    "enjoy": "run a trained agent (headless: --no-render, the default without a display)",
+    "record_video": "record a video of a trained agent",
+}
+
+
+def usage() -> str:
+    """The help of ``python -m sb3_tdmpc_pc2.zoo``: the subcommands and how to get each one's flags."""
+    lines = [
+        "usage: python -m sb3_tdmpc_pc2.zoo {" + ",".join(SCRIPTS) + "} [rl-zoo3 arguments]",
+        "",
+        "rl-zoo3 with tdmpcpc2 and tdmpc2 registered and our environments and configs.",
+        "",
+        "subcommands:",
+        *(f"  {name:<13} {text}" for name, text in SCRIPTS.items()),
+        "",
+        "python -m sb3_tdmpc_pc2.zoo SUBCOMMAND --help lists its flags, e.g. --num-threads N (torch threads).",
+    ]
+    return "\n".join(lines)
+
+
+def _has_display() -> bool:
+    """Whether a window can open: always off Linux, else only with an X11 or Wayland display."""
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def sample_tdmpc_params(
@@ -110,8 +135,11 @@ def with_default_config(args: Sequence[str]) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> None:
     """Run an rl-zoo3 script: ``main(["train", "--algo", "tdmpcpc2", "--env", "cartpole-swingup"])``."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(usage())
+        raise SystemExit(0)
     if not argv or argv[0] not in SCRIPTS:
-        raise SystemExit(f"usage: python -m sb3_tdmpc_pc2.zoo {{{','.join(SCRIPTS)}}} [rl-zoo3 arguments]")
+        raise SystemExit(usage())
     register()
     script, args = argv[0], argv[1:]
     if script == "train":
@@ -120,6 +148,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         args = with_default_config(args)
     elif script == "enjoy":
         from rl_zoo3.enjoy import enjoy as run
+
+        if "--no-render" not in args and not _has_display():
+            print("No display: running without rendering (--no-render); record_video saves videos instead.")
+            args = [*args, "--no-render"]
     else:  # rl-zoo3's record_video is a script without a function
 
         def run() -> None:

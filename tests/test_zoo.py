@@ -203,3 +203,26 @@ def test_continue_training_a_model_saved_without_its_replay_buffer(tmp_path):
     model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_2" / f"{ENV}.zip")
     # Updates waited for horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
     assert model.num_timesteps == 100 and model._n_updates == TDMPCPC2.load(first)._n_updates + 100 - 18
+
+
+def test_help_lists_the_subcommands(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for script in ("train", "enjoy", "record_video"):
+        assert f"\n  {script} " in out
+    with pytest.raises(SystemExit, match="subcommands:"):
+        main([])
+
+
+def test_enjoy_without_a_display_does_not_render(tmp_path, monkeypatch, capsys):
+    logs = tmp_path / "logs"
+    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "110", "-f", str(logs), "--eval-freq", "-1", *COMMON,
+          "--hyperparams", *TINY])
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    capsys.readouterr()
+    main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "5", "--num-threads", "1"])  # as in README
+    assert "No display: running without rendering (--no-render)" in capsys.readouterr().out
