@@ -157,3 +157,25 @@ def test_module_qualified_ids_need_no_import():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                             cwd=Path(envs.__file__).parents[1])
     assert result.stdout.split() == ["h1hand-run", "(151,)"]
+
+
+@pytest.mark.parametrize("order", [("cartpole-swingup", "h1hand-run"), ("h1hand-run", "cartpole-swingup")])
+def test_renderers_are_released_at_exit_without_close(order):
+    """dm-control and mujoco share one EGL display: exiting with both rendering must not print EGLErrors."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import envs
+    from tests.test_envs_dmc import gl_backend_error
+
+    if gl_backend_error() is not None:
+        pytest.skip(gl_backend_error())
+    code = "import gymnasium as gym, envs\n" + "".join(
+        f"e{i} = gym.make({env_id!r}, render_mode='rgb_array'); e{i}.reset(seed=0); print(e{i}.render().shape)\n"
+        for i, env_id in enumerate(order))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            cwd=Path(envs.__file__).parents[1], env={**os.environ, "MUJOCO_GL": "egl"})
+    assert result.returncode == 0 and len(result.stdout.splitlines()) == 2
+    assert "EGLError" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]

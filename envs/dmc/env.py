@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from envs._renderers import release_at_exit
 from envs.dmc._gl import configure_headless_gl
 from envs.dmc.tasks import resolve
 
@@ -113,6 +114,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / agent_dt)}
         self._elapsed_steps = 0
         self._closed = False
+        self._releases_renderer = False
 
     @property
     def dm_env(self) -> Any:
@@ -159,7 +161,11 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         """An ``(H, W, 3)`` ``uint8`` frame from dm-control's physics when ``render_mode="rgb_array"``."""
-        return self._env.render()
+        frame = self._env.render()
+        if frame is not None and not self._releases_renderer:
+            self._releases_renderer = True  # after the first frame: dm-control's context now exists
+            release_at_exit(self)
+        return frame
 
     def close(self) -> None:
         """Free the dm-control physics (safe to call more than once)."""

@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from envs._renderers import release_at_exit
 from envs.h1hand.robot import keyframe_qpos
 from envs.h1hand.scenes import build_model
 from envs.h1hand.tasks import TASKS
@@ -109,6 +110,7 @@ class H1HandEnv(gym.Env):
             return None
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            release_at_exit(self)
         self._renderer.update_scene(self.data, camera="track")
         return self._renderer.render()
 
