@@ -5,15 +5,28 @@
 Every (algo, seed) is a Ray task that runs one isolated process (its own seed, folder and
 checkpoints, hyperparameters from the rl-zoo3 configs). A process that dies (or a Ray worker that
 is lost) is retried and resumes from its last checkpoint: model, replay buffer and ``VecNormalize``
-statistics, written atomically every ``--save-freq`` steps. A finished run is never rerun, so
-calling the command again only re-aggregates. ``--address auto`` (or ``HOST:PORT``) joins an existing
-Ray cluster, whose nodes must share ``--out``.
+statistics, written atomically every ``--save-freq`` steps and at the end. A finished run is never
+rerun, so calling the command again only re-aggregates; called with a larger ``--timesteps``, it
+extends the finished runs from their last checkpoint. Other changed settings (the env's config
+entry, ``--eval-freq``, ``--eval-episodes``) are refused: each run stores its settings in
+``spec.json``. ``--address auto`` (or ``HOST:PORT``) joins an existing Ray cluster, whose nodes must
+share ``--out``.
+
+An ``--algos`` entry NAME uses ``CONF_DIR/NAME.yml``. NAME is an algorithm (``tdmpcpc2``, ``sac``, ...)
+or a variant whose config names its algorithm in a top-level ``algo:`` key (``zoo_configs/tdmpcpc2_bc.yml``
+with ``algo: tdmpcpc2``); its runs are labelled and stored as NAME.
+
+Evaluations lie on the ``--eval-freq`` grid up to ``--timesteps``, plus one at the last step run.
+Off-policy algorithms stop at ``--timesteps``; PPO finishes its last rollout (``n_envs * n_steps``
+steps), and the steps it actually ran are reported.
 
 Results, in ``--out`` (default ``compare/ENV``):
 
-* ``runs/ALGO/seed_S/``: ``evaluations.csv`` (``timesteps, mean_reward`` and, for the TD-MPC
-  family, ``mean_reward_pi, q_estimate, mc_return, value_bias_pct``), ``run.json`` (attempts, the
-  step each started from, wall-clock), ``stdout.log``, ``checkpoint/``;
+* ``runs/NAME/seed_S/``: ``evaluations.csv`` (``timesteps, mean_reward`` and, for the TD-MPC
+  family, ``mean_reward_pi, q_estimate, mc_return, value_bias_pct``), ``spec.json`` (the run's
+  settings), ``run.json`` (steps run, attempts, the step each started from, wall-clock),
+  ``stdout.log``, ``final_model.zip`` and ``checkpoint/`` (the latest checkpoint only; the replay
+  buffer holds only its filled rows);
 * ``learning_curves.png``: IQM and mean return with 95 % stratified-bootstrap CIs (rliable), with
   published curves from ``--reference DIR`` (``DIR/NAME/ENV.csv`` with columns ``step, reward, seed``);
 * ``value_bias.png``: the nominal policy's value bias ``100 (Q - V) / |V|`` and ``Q`` against ``V``;
@@ -23,6 +36,7 @@ Results, in ``--out`` (default ``compare/ENV``):
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import pickle
@@ -49,17 +63,24 @@ BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
 class RunSpec:
     """Everything one run needs; stored as ``spec.json`` in its folder."""
 
-    algo: str
+    name: str  #: the ``--algos`` entry: label and folder
+    algo: str  #: the algorithm (an rl-zoo3 ``ALGOS`` key)
     env: str
     seed: int
     timesteps: int
     run_dir: str
-    conf_dir: str
+    config: str  #: the rl-zoo3 config file
+    hyperparams: dict[str, Any]  #: the config's entry for ``env``, as read (for the settings check)
     eval_freq: int
     eval_episodes: int
     save_freq: int
     device: str = "auto"
+    threads: int = 1  #: torch (and OpenMP) threads of the run's process
     fault_at: int | None = None  #: testing: kill the process when this run, started fresh, reaches this step
+
+
+#: The fields that decide a run's results: a rerun into the same folder must keep them (``timesteps`` may grow).
+RESULT_SETTINGS = ("name", "algo", "env", "seed", "hyperparams", "eval_freq", "eval_episodes")
 
 
 # ---------------------------------------------------------------------------------------------- one run
@@ -75,13 +96,38 @@ def _atomic_write(path: Path, write: Callable[[Any], None]) -> None:
         raise
 
 
+def dump_replay_buffer(buffer: Any, file: Any) -> None:
+    """Pickle an SB3 replay buffer with only its filled rows.
+
+    A buffer pickles its whole capacity, filled or not (SAC's default 1M-step buffer: 39 MB for Pendulum
+    after 1500 steps). Every array whose first axis is the capacity is cut to the rows written so far;
+    :func:`restore_replay_buffer` pads them back after loading.
+    """
+    compact = copy.copy(buffer)
+    if not buffer.full:
+        cut = [key for key, value in vars(buffer).items()
+               if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size]
+        for key in cut:
+            setattr(compact, key, getattr(buffer, key)[: buffer.pos])
+        compact._cut_arrays = cut
+    pickle.dump(compact, file)
+
+
+def restore_replay_buffer(buffer: Any) -> None:
+    """Pad the arrays that :func:`dump_replay_buffer` cut back to the buffer's capacity (in place)."""
+    for key in vars(buffer).pop("_cut_arrays", []):
+        rows = getattr(buffer, key)
+        full = np.zeros((buffer.buffer_size, *rows.shape[1:]), dtype=rows.dtype)
+        full[: len(rows)] = rows
+        setattr(buffer, key, full)
+
+
 def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | None]:
     """Constructor keywords, ``n_envs`` and ``VecNormalize`` keywords (or ``None``) of the zoo entry."""
     from rl_zoo3.exp_manager import ExperimentManager
 
-    manager = ExperimentManager(
-        argparse.Namespace(), spec.algo, spec.env, str(Path(spec.run_dir) / "zoo"), config=f"{spec.conf_dir}/{spec.algo}.yml"
-    )
+    zoo_dir = str(Path(spec.run_dir) / "zoo")
+    manager = ExperimentManager(argparse.Namespace(), spec.algo, spec.env, zoo_dir, config=spec.config)
     hyperparams, _ = manager.read_hyperparameters()
     hyperparams, *_ = manager._preprocess_hyperparams(hyperparams)
     normalize = dict(manager.normalize_kwargs) if manager.normalize else None
@@ -89,7 +135,8 @@ def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | N
 
 
 def run(spec: RunSpec) -> None:
-    """Train one (algo, env, seed), resuming from its checkpoint; write evaluations and ``run.json``."""
+    """Train one (algo, env, seed) to ``spec.timesteps``, resuming from its checkpoint; write the
+    evaluations, the final checkpoint and model, and ``run.json``."""
     run_dir, ckpt_dir = Path(spec.run_dir), Path(spec.run_dir) / "checkpoint"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     info_path, eval_path = run_dir / "run.json", run_dir / "evaluations.csv"
@@ -105,7 +152,7 @@ def run(spec: RunSpec) -> None:
     from sb3_tdmpc_pc2.callbacks import ValueBiasCallback
     from sb3_tdmpc_pc2.zoo import register
 
-    th.set_num_threads(1)
+    th.set_num_threads(spec.threads)
     register()
     from rl_zoo3.utils import ALGOS
 
@@ -123,11 +170,13 @@ def run(spec: RunSpec) -> None:
         model = ALGOS[spec.algo].load(ckpt_dir / checkpoint["model"], env=env, device=spec.device)
         if checkpoint.get("replay_buffer"):
             model.load_replay_buffer(ckpt_dir / checkpoint["replay_buffer"])
+            restore_replay_buffer(model.replay_buffer)
         start = model.num_timesteps
     else:
         model = ALGOS[spec.algo](env=env, seed=spec.seed, device=spec.device, **hyperparams)
         start = 0
-    columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if spec.algo in TDMPC_ALGOS else ())]
+    tdmpc = spec.algo in TDMPC_ALGOS
+    columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if tdmpc else ())]
     rows = [line for line in eval_path.read_text().splitlines()[1:] if int(line.split(",")[0]) <= start] if start else []
     eval_path.write_text("\n".join([",".join(columns), *rows]) + "\n")  # drop evaluations after the checkpoint
     began, attempt = time.time(), {"start_step": start, "end_step": start, "seconds": 0.0}
@@ -135,26 +184,30 @@ def run(spec: RunSpec) -> None:
 
     def save_info(steps: int, done: bool = False) -> None:
         attempt.update(end_step=steps, seconds=round(time.time() - began, 2))
-        info["done"] = done
+        info.update(steps=steps, timesteps_requested=spec.timesteps, done=done)
         _atomic_write(info_path, lambda file: file.write(json.dumps(info, indent=1).encode()))
 
     save_info(start)
 
     class RunCallback(BaseCallback):
-        """Evaluate every ``eval_freq`` and checkpoint every ``save_freq`` steps (by total steps)."""
+        """Evaluate on the ``eval_freq`` grid up to ``timesteps`` and checkpoint every ``save_freq`` steps."""
 
         def _init_callback(self) -> None:
             self.value_bias = None
-            if spec.algo in TDMPC_ALGOS:
+            if tdmpc:
                 self.value_bias = ValueBiasCallback(spec.env, n_eval_episodes=spec.eval_episodes, seed=spec.seed + 20_000)
                 self.value_bias.init_callback(self.model)
             self.last = self.model.num_timesteps
+            self.last_eval = int(rows[-1].split(",")[0]) if rows else -1
+            self.last_checkpoint = start if checkpoint is not None else -1
 
-        def _crossed(self, freq: int) -> bool:
-            return freq > 0 and self.num_timesteps // freq > self.last // freq
+        def _crossed(self, freq: int, until: int | None = None) -> bool:
+            """Whether a multiple of ``freq`` (at most ``until``) lies in (the previous step, this step]."""
+            point = self.num_timesteps // freq * freq if freq > 0 else 0
+            return freq > 0 and point > self.last and (until is None or point <= until)
 
         def _on_step(self) -> bool:
-            if self._crossed(spec.eval_freq) or self.num_timesteps >= spec.timesteps:
+            if self._crossed(spec.eval_freq, until=spec.timesteps):
                 self.evaluate()
             if self._crossed(spec.save_freq):
                 self.checkpoint()
@@ -162,6 +215,22 @@ def run(spec: RunSpec) -> None:
                 os.kill(os.getpid(), signal.SIGKILL)  # a crash without any clean-up
             self.last = self.num_timesteps
             return True
+
+        def finish(self) -> None:
+            """After learning: evaluate and checkpoint the last step (unless done there), link the final model."""
+            self.num_timesteps = self.model.num_timesteps
+            if self.last_eval != self.num_timesteps:
+                self.evaluate()
+            if self.last_checkpoint != self.num_timesteps:
+                self.checkpoint()
+            model_file = ckpt_dir / json.loads((ckpt_dir / "checkpoint.json").read_text())["model"]
+            final, tmp = run_dir / "final_model.zip", run_dir / ".final_model.zip.tmp"
+            tmp.unlink(missing_ok=True)
+            try:
+                os.link(model_file, tmp)  # the checkpoint's model, without a second copy on disk
+            except OSError:
+                tmp.write_bytes(model_file.read_bytes())
+            os.replace(tmp, final)
 
         def evaluate(self) -> None:
             sync_envs_normalization(self.training_env, eval_env)
@@ -172,6 +241,7 @@ def run(spec: RunSpec) -> None:
                 values += [metrics[key] for key in BIAS_COLUMNS]
             with eval_path.open("a") as file:
                 file.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in values) + "\n")
+            self.last_eval = self.num_timesteps
 
         def checkpoint(self) -> None:
             steps = self.num_timesteps
@@ -179,26 +249,34 @@ def run(spec: RunSpec) -> None:
             _atomic_write(ckpt_dir / names["model"], self.model.save)
             if hasattr(self.model, "replay_buffer"):
                 names["replay_buffer"] = f"replay_buffer_{steps}.pkl"
-                _atomic_write(ckpt_dir / names["replay_buffer"], self.model.save_replay_buffer)
+                buffer = self.model.replay_buffer
+                _atomic_write(ckpt_dir / names["replay_buffer"], lambda file: dump_replay_buffer(buffer, file))
             vec_normalize = self.model.get_vec_normalize_env()
             if vec_normalize is not None:
                 names["vecnormalize"] = f"vecnormalize_{steps}.pkl"
                 _atomic_write(ckpt_dir / names["vecnormalize"], lambda file: pickle.dump(vec_normalize, file))
             _atomic_write(ckpt_dir / "checkpoint.json", lambda f: f.write(json.dumps(names).encode()))
             save_info(steps)
+            self.last_checkpoint = steps
             for old in ckpt_dir.iterdir():  # keep only the checkpoint just written
                 if old.name not in {"checkpoint.json", *map(str, names.values())}:
                     old.unlink()
 
-    model.learn(spec.timesteps - start, callback=RunCallback(), reset_num_timesteps=start == 0)
+    callback = RunCallback()
+    if spec.timesteps > start:
+        model.learn(spec.timesteps - start, callback=callback, reset_num_timesteps=start == 0)
+    else:  # resumed after the last step (a crash between the final checkpoint and done)
+        callback.init_callback(model)
+    callback.finish()
     save_info(model.num_timesteps, done=True)
 
 
 # ---------------------------------------------------------------------------------------------- the grid
 def _execute(run_dir: str) -> str:
     """One attempt of a run, in a fresh Python process; raises if the process does not succeed."""
+    threads = json.loads((Path(run_dir) / "spec.json").read_text()).get("threads", 1)
     python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": python_path}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": python_path}
     with open(Path(run_dir) / "stdout.log", "a") as log:
         code = subprocess.run(
             [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir],
@@ -217,6 +295,7 @@ def run_grid(
     address: str | None = None,
     num_cpus: int | None = None,
     max_retries: int = 3,
+    threads: int = 1,
 ) -> None:
     """Run every run folder (each holds its ``spec.json``) to completion, retrying failed attempts.
 
@@ -224,8 +303,10 @@ def run_grid(
     :param backend: ``"ray"`` (tasks on a local or existing Ray cluster) or ``"local"`` (a thread pool
         of subprocesses on this machine)
     :param address: the Ray cluster to join; ``None`` starts a local one
-    :param num_cpus: parallel runs (a local Ray instance or pool); ``None``: all cores
+    :param num_cpus: cores to use (a local Ray instance or pool); ``None``: all cores
     :param max_retries: attempts after the first of a run whose process or worker dies
+    :param threads: threads of each run's process; a Ray task reserves as many CPUs, and the local pool
+        runs ``num_cpus // threads`` runs at once
     """
     if backend == "local":
         def with_retries(run_dir: str) -> str:
@@ -237,7 +318,7 @@ def run_grid(
                         raise
             raise AssertionError("unreachable")
 
-        with ThreadPoolExecutor(max_workers=num_cpus or os.cpu_count()) as pool:
+        with ThreadPoolExecutor(max_workers=max(1, (num_cpus or os.cpu_count() or 1) // threads)) as pool:
             list(pool.map(with_retries, run_dirs))
         return
     import ray
@@ -249,7 +330,7 @@ def run_grid(
             kwargs.update(num_cpus=num_cpus, include_dashboard=False)
         ray.init(**kwargs)
     try:
-        task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=True)(_execute)
+        task = ray.remote(num_cpus=threads, max_retries=max_retries, retry_exceptions=True)(_execute)
         ray.get([task.remote(run_dir) for run_dir in run_dirs])
     finally:
         if started:
@@ -268,7 +349,12 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
         frames = [frame.drop_duplicates("timesteps", keep="last").set_index("timesteps").loc[steps] for frame in frames]
         infos = [json.loads((out / "runs" / algo / f"seed_{seed}" / "run.json").read_text()) for seed in seeds]
         seconds = [sum(a["seconds"] for a in info["attempts"]) for info in infos]
-        results[algo] = {"timesteps": np.array(steps), "seconds": np.array(seconds)}
+        results[algo] = {
+            "timesteps": np.array(steps),
+            "seconds": np.array(seconds),
+            "steps_run": np.array([info.get("steps", steps[-1]) for info in infos]),
+            "steps_requested": np.array([info.get("timesteps_requested", steps[-1]) for info in infos]),
+        }
         for column in frames[0].columns:  # mean_reward, and the value-bias columns of the TD-MPC family
             results[algo][column] = np.stack([frame[column].to_numpy(dtype=float) for frame in frames])
     return results
@@ -368,6 +454,10 @@ def report(out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps:
             f"| {algo} | {data['mean_reward'].shape[0]} | {data['timesteps'][-1]} | {fmt(*estimates[algo]['iqm'])} | "
             f"{fmt(*estimates[algo]['mean'])} | {pi_return} | {value_bias} | {data['seconds'].mean() / 60:.1f} |"
         )
+    overshoots = [f"{algo} ran {data['steps_run'].max()} steps for --timesteps {data['steps_requested'].max()}"
+                  for algo, data in results.items() if (data["steps_run"] > data["steps_requested"]).any()]
+    if overshoots:
+        lines += ["", f"Steps are those run: {'; '.join(overshoots)} (it stops only at the end of a rollout)."]
     text = "\n".join(lines) + "\n"
     (out / "results.md").write_text(text)
     return text
@@ -379,28 +469,128 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         prog="python -m sb3_tdmpc_pc2.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--env", required=True, help="environment ID, e.g. cartpole-swingup")
-    parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2", "sac", "ppo"])
+    parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2", "sac", "ppo"],
+                        help="algorithms or variants: each NAME reads CONF_DIR/NAME.yml (a variant's names its algo:)")
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")
     parser.add_argument("--timesteps", type=int, required=True, help="environment steps per run")
     parser.add_argument("--eval-freq", type=int, default=None, help="steps between evaluations (default: timesteps / 10)")
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (planner and pi)")
     parser.add_argument("--save-freq", type=int, default=None, help="steps between checkpoints (default: eval-freq)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: compare/ENV)")
-    parser.add_argument("--conf-dir", type=Path, default=None, help="folder of {algo}.yml (default: zoo_configs)")
+    parser.add_argument("--conf-dir", type=Path, default=None, help="folder of NAME.yml (default: zoo_configs)")
     parser.add_argument("--reference", type=Path, default=None, help="published curves: DIR/NAME/ENV.csv")
     parser.add_argument("--backend", choices=["ray", "local"], default="ray", help="Ray tasks or a local process pool")
     parser.add_argument("--address", default=None, help="Ray cluster to join ('auto' or HOST:PORT); default: a local one")
-    parser.add_argument("--num-cpus", type=int, default=None, help="parallel runs of a local Ray / pool")
+    parser.add_argument("--num-cpus", type=int, default=None, help="cores of a local Ray / pool (default: all)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads per run (default: cores / parallel runs, at least 1; 1 on a cluster)")
     parser.add_argument("--max-retries", type=int, default=3, help="restarts of a run that dies")
     parser.add_argument("--bootstrap-reps", type=int, default=2000, help="stratified-bootstrap replicates")
     parser.add_argument("--device", default="auto")
-    # Testing: "ALGO:SEED:STEP" kills that run's process (SIGKILL) when it reaches STEP, on its first attempt.
+    # Testing: "NAME:SEED:STEP" kills that run's process (SIGKILL) when it reaches STEP, on its first attempt.
     parser.add_argument("--fault-at", default=None, help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
 
+def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, Path]]:
+    """``{NAME: (algorithm, config file)}`` for the ``--algos`` entries.
+
+    NAME reads ``conf_dir/NAME.yml``; the algorithm is the file's top-level ``algo:`` key, or NAME itself.
+
+    :raises ValueError: for a missing config file, or an algorithm that rl-zoo3 does not know
+    """
+    import yaml
+
+    from sb3_tdmpc_pc2.zoo import register
+
+    register()
+    from rl_zoo3.utils import ALGOS
+
+    resolved = {}
+    for name in names:
+        config = conf_dir / f"{name}.yml"
+        if not config.is_file():
+            raise ValueError(f"--algos {name}: no config {config}. Give the name of a file in {conf_dir} (without .yml), "
+                             "or pass --conf-dir.")
+        algo = (yaml.load(config.read_text(), Loader=yaml.UnsafeLoader) or {}).get("algo", name)
+        if algo not in ALGOS:
+            where = f"{config} says algo: {algo}" if algo != name else f"{name} is not an algorithm and {config} has no algo: key"
+            raise ValueError(f"--algos {name}: {where}. Name one of {sorted(ALGOS)} in a top-level `algo:` key.")
+        resolved[name] = (algo, config.resolve())
+    return resolved
+
+
+def check_reference(reference: Path, env: str) -> None:
+    """Refuse a ``--reference`` folder that is missing or has no ``NAME/ENV.csv`` for ``env``."""
+    if not reference.is_dir():
+        raise ValueError(f"--reference {reference}: no such folder. It must hold NAME/{env}.csv files "
+                         "(columns step, reward, seed), e.g. results/reference/tdmpc2/cartpole-swingup.csv.")
+    if not list(reference.glob(f"*/{env}.csv")):
+        found = sorted(str(path.relative_to(reference)) for path in reference.glob("*/*.csv"))[:10]
+        raise ValueError(f"--reference {reference} has no NAME/{env}.csv (found: {', '.join(found) or 'no CSV'}). "
+                         "Leave --reference out for this env, or add the published curve.")
+
+
+def _entry(config: Path, env: str) -> dict[str, Any]:
+    """The config's entry for ``env``, as plain JSON data (the settings a run is checked against)."""
+    import yaml
+
+    entries = yaml.load(config.read_text(), Loader=yaml.UnsafeLoader) or {}
+    if env not in entries:
+        raise ValueError(f"{config} has no entry for {env}: add one (e.g. `{env}: {{<<: *default}}`).")
+    return json.loads(json.dumps(entries[env], default=repr))
+
+
+def plan_run(spec: RunSpec) -> str:
+    """What a run folder needs for ``spec``: ``"run"`` (new, unfinished, or finished and extended to a larger
+    ``timesteps``) or ``"done"``. Writes nothing.
+
+    :raises ValueError: when the folder holds a run with other settings, or asked for more steps
+    """
+    run_dir = Path(spec.run_dir)
+    info_path = run_dir / "run.json"
+    if not info_path.exists():
+        return "run"
+    info = json.loads(info_path.read_text())
+    stored = json.loads((run_dir / "spec.json").read_text()) if (run_dir / "spec.json").exists() else {}
+    changed = [f"{key}: stored {stored.get(key)!r}, now {getattr(spec, key)!r}"
+               for key in RESULT_SETTINGS if stored.get(key) != getattr(spec, key)]
+    if changed:
+        raise ValueError(f"{run_dir} holds a run with other settings ({'; '.join(changed)}). Rerun with its settings "
+                         "(a larger --timesteps extends it), or use another --out.")
+    if stored.get("timesteps", 0) > spec.timesteps:
+        raise ValueError(f"{run_dir} holds a run of --timesteps {stored['timesteps']}, more than {spec.timesteps}. "
+                         f"Pass --timesteps {stored['timesteps']} or more (more extends it), or use another --out.")
+    steps = info.get("steps", 0)
+    return "done" if info["done"] and steps >= spec.timesteps else "run"
+
+
+def prepare_run(spec: RunSpec) -> None:
+    """Write ``spec`` into its folder and reopen a finished run that is to be extended."""
+    run_dir = Path(spec.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "spec.json").write_text(json.dumps(asdict(spec), indent=1))
+    info_path = run_dir / "run.json"
+    if info_path.exists():
+        info = json.loads(info_path.read_text())
+        if info["done"]:
+            info["done"] = False  # extend from the final checkpoint
+            _atomic_write(info_path, lambda file: file.write(json.dumps(info, indent=1).encode()))
+
+
+def default_threads(num_cpus: int | None, parallel_runs: int, cluster: bool) -> int:
+    """Threads per run: the cores shared among the runs that execute at once (1 on a cluster)."""
+    if cluster:
+        return 1
+    cores = num_cpus or os.cpu_count() or 1
+    return max(1, cores // max(1, min(parallel_runs, cores)))
+
+
 def main(argv: Sequence[str] | None = None) -> str:
-    """Run the grid (finished runs are skipped) and write the report; return the Markdown table."""
+    """Run the grid (finished runs are skipped, extended or refused) and write the report; return the Markdown.
+
+    :raises ValueError: for a bad ``--algos`` or ``--reference``, or an ``--out`` holding runs with other settings
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--worker"]:
         run(RunSpec(**json.loads((Path(argv[1]) / "spec.json").read_text())))
@@ -408,32 +598,38 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
+    if args.reference is not None:
+        check_reference(args.reference, args.env)
+    algos = resolve_algos(args.algos, args.conf_dir or CONFIG_DIR)
     out = args.out or Path("compare") / args.env
     eval_freq = args.eval_freq or max(args.timesteps // 10, 1)
+    n_runs = len(algos) * args.seeds
+    threads = args.threads or default_threads(args.num_cpus, n_runs, cluster=args.address is not None)
     fault = {}
     if args.fault_at:
-        algo, seed, step = args.fault_at.split(":")
-        fault[(algo, int(seed))] = int(step)
+        name, seed, step = args.fault_at.split(":")
+        fault[(name, int(seed))] = int(step)
+    specs = [
+        RunSpec(name, algo, args.env, seed, args.timesteps, str((out / "runs" / name / f"seed_{seed}").resolve()),
+                str(config), _entry(config, args.env), eval_freq, args.eval_episodes, args.save_freq or eval_freq,
+                args.device, threads, fault.get((name, seed)))
+        for name, (algo, config) in algos.items() for seed in range(args.seeds)
+    ]
+    plans = [plan_run(spec) for spec in specs]  # every folder checked before any is written
     run_dirs = []
-    for algo in args.algos:
-        for seed in range(args.seeds):
-            run_dir = (out / "runs" / algo / f"seed_{seed}").resolve()
-            run_dir.mkdir(parents=True, exist_ok=True)
-            spec = RunSpec(
-                algo, args.env, seed, args.timesteps, str(run_dir), str((args.conf_dir or CONFIG_DIR).resolve()),
-                eval_freq, args.eval_episodes, args.save_freq or eval_freq, args.device,
-                fault.get((algo, seed)),
-            )
-            info = run_dir / "run.json"
-            if not (info.exists() and json.loads(info.read_text())["done"]):
-                (run_dir / "spec.json").write_text(json.dumps(asdict(spec), indent=1))
-                run_dirs.append(str(run_dir))
+    for spec, plan in zip(specs, plans):
+        if plan == "run":
+            prepare_run(spec)
+            run_dirs.append(spec.run_dir)
     if run_dirs:
-        run_grid(run_dirs, args.backend, args.address, args.num_cpus, args.max_retries)
-    text = report(out, args.env, load_runs(out, args.algos, range(args.seeds)), args.bootstrap_reps, args.reference)
+        run_grid(run_dirs, args.backend, args.address, args.num_cpus, args.max_retries, threads)
+    text = report(out, args.env, load_runs(out, list(algos), range(args.seeds)), args.bootstrap_reps, args.reference)
     print(text)
     return text
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as error:
+        raise SystemExit(f"compare: error: {error}") from None

@@ -102,3 +102,107 @@ def test_local_backend_resumes_ppo_with_its_normalisation(tmp_path):
         assert pickle.load(file).obs_rms.count == pytest.approx(256 + 2, abs=0.01)
     assert [int(r.split(",")[0]) for r in (run / "evaluations.csv").read_text().splitlines()[1:]] == [128, 256]
     assert "| ppo | 1 | 256 |" in table and (out / "value_bias.png").exists()
+
+
+PPO_VARIANT = """
+algo: ppo  # a variant: its own name, PPO's class
+Pendulum-v1:
+  policy: MlpPolicy
+  n_timesteps: 150
+  n_envs: 2
+  n_steps: 64
+  batch_size: 64
+  n_epochs: 1
+  policy_kwargs: "dict(net_arch=[16])"
+"""
+
+
+def test_ppo_variant_evaluates_on_the_grid_and_reports_the_steps_it_ran(tmp_path):
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    (conf / "ppo_small.yml").write_text(PPO_VARIANT)
+    out = tmp_path / "out"
+    table = main(["--env", "Pendulum-v1", "--algos", "ppo_small", "--seeds", "1", "--timesteps", "150", "--eval-freq", "50",
+                  "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf), "--backend", "local",
+                  "--bootstrap-reps", "20"])
+    run = out / "runs" / "ppo_small" / "seed_0"
+    # Rollouts of 2 x 64 steps: PPO stops at 256; evaluations on the grid up to 150, then at the last step.
+    assert [int(r.split(",")[0]) for r in (run / "evaluations.csv").read_text().splitlines()[1:]] == [50, 100, 150, 256]
+    info = json.loads((run / "run.json").read_text())
+    assert (info["steps"], info["timesteps_requested"]) == (256, 150)
+    assert "| ppo_small | 1 | 256 |" in table and "ppo_small ran 256 steps for --timesteps 150" in table
+    assert (run / "final_model.zip").is_file()
+
+
+def test_algos_names_map_to_their_config_and_algorithm(tmp_path):
+    from sb3_tdmpc_pc2.compare import resolve_algos
+
+    (tmp_path / "tdmpcpc2_tiny.yml").write_text("algo: tdmpcpc2\n" + TINY_TDMPC)
+    (tmp_path / "sac.yml").write_text(TINY_SAC)
+    (tmp_path / "nameless.yml").write_text(TINY_SAC)
+    (tmp_path / "typo.yml").write_text("algo: sacc\n" + TINY_SAC)
+    assert resolve_algos(["tdmpcpc2_tiny", "sac"], tmp_path) == {
+        "tdmpcpc2_tiny": ("tdmpcpc2", (tmp_path / "tdmpcpc2_tiny.yml").resolve()),
+        "sac": ("sac", (tmp_path / "sac.yml").resolve()),
+    }
+    with pytest.raises(ValueError, match="nameless is not an algorithm and .* has no algo: key"):
+        resolve_algos(["nameless"], tmp_path)
+    with pytest.raises(ValueError, match="says algo: sacc"):
+        resolve_algos(["typo"], tmp_path)
+    with pytest.raises(ValueError, match="no config .*missing.yml"):
+        resolve_algos(["missing"], tmp_path)
+
+
+def test_reference_must_exist_and_hold_the_env(tmp_path):
+    args = ["--env", "Pendulum-v1", "--algos", "sac", "--timesteps", "100", "--out", str(tmp_path / "out")]
+    with pytest.raises(ValueError, match="no such folder"):
+        main([*args, "--reference", str(tmp_path / "nowhere")])
+    (tmp_path / "reference" / "tdmpc2").mkdir(parents=True)
+    (tmp_path / "reference" / "tdmpc2" / "dog-run.csv").write_text("step,reward,seed\n")
+    with pytest.raises(ValueError, match=r"no NAME/Pendulum-v1\.csv \(found: tdmpc2/dog-run\.csv\)"):
+        main([*args, "--reference", str(tmp_path / "reference")])
+    assert not (tmp_path / "out").exists()  # refused before anything ran
+
+
+def test_rerun_extends_a_longer_request_and_refuses_other_settings(tmp_path):
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    (conf / "sac.yml").write_text(TINY_SAC)  # SB3's default buffer_size: 1M steps
+    out = tmp_path / "out"
+    args = ["--env", "Pendulum-v1", "--algos", "sac", "--seeds", "1", "--eval-freq", "100", "--eval-episodes", "1",
+            "--out", str(out), "--conf-dir", str(conf), "--backend", "local", "--bootstrap-reps", "20"]
+    main([*args, "--timesteps", "200"])
+    run = out / "runs" / "sac" / "seed_0"
+    checkpoint = {p.name: p.stat().st_size for p in (run / "checkpoint").iterdir()}
+    assert set(checkpoint) == {"checkpoint.json", "model_200.zip", "replay_buffer_200.pkl"}
+    assert checkpoint["replay_buffer_200.pkl"] < 100_000  # 200 filled rows, not the 1M-step capacity (39 MB)
+
+    table = main([*args, "--timesteps", "300"])  # extends the finished run from its final checkpoint
+    info = json.loads((run / "run.json").read_text())
+    assert [(a["start_step"], a["end_step"]) for a in info["attempts"]] == [(0, 200), (200, 300)] and info["done"]
+    assert [int(r.split(",")[0]) for r in (run / "evaluations.csv").read_text().splitlines()[1:]] == [100, 200, 300]
+    assert "| sac | 1 | 300 |" in table
+    assert {p.name for p in (run / "checkpoint").iterdir()} == {"checkpoint.json", "model_300.zip", "replay_buffer_300.pkl"}
+    from stable_baselines3 import SAC
+
+    assert SAC.load(run / "final_model.zip").num_timesteps == 300
+
+    with pytest.raises(ValueError, match=r"other settings \(eval_episodes: stored 1, now 2\).*another --out"):
+        main([*args, "--timesteps", "300", "--eval-episodes", "2"])
+    (conf / "sac.yml").write_text(TINY_SAC.replace("batch_size: 32", "batch_size: 64"))
+    with pytest.raises(ValueError, match=r"other settings \(hyperparams: stored .*'batch_size': 32.*now .*'batch_size': 64"):
+        main([*args, "--timesteps", "300"])
+    (conf / "sac.yml").write_text(TINY_SAC)
+    with pytest.raises(ValueError, match="--timesteps 300, more than 200"):
+        main([*args, "--timesteps", "200"])
+    assert main([*args, "--timesteps", "300"]) == table  # the same settings: nothing reruns
+
+
+def test_threads_per_run_share_the_cores(monkeypatch):
+    from sb3_tdmpc_pc2.compare import default_threads
+
+    monkeypatch.setattr("os.cpu_count", lambda: 16)
+    assert default_threads(None, 4, cluster=False) == 4  # 16 cores, 4 runs at once
+    assert default_threads(None, 40, cluster=False) == 1  # more runs than cores: one thread each
+    assert default_threads(8, 3, cluster=False) == 2
+    assert default_threads(None, 2, cluster=True) == 1  # a cluster's cores are not known here
