@@ -66,6 +66,14 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+def pop_num_threads(args: Sequence[str]) -> tuple[list[str], int | None]:
+    """``args`` without ``--num-threads N`` (which rl-zoo3's record_video lacks), and N."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--num-threads", type=int, default=None)
+    known, rest = parser.parse_known_args(list(args))
+    return rest, known.num_threads
+
+
 def _has_display() -> bool:
     """Whether a window can open: always off Linux, else only with an X11 or Wayland display."""
     return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -152,7 +160,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         if "--no-render" not in args and not _has_display():
             print("No display: running without rendering (--no-render); record_video saves videos instead.")
             args = [*args, "--no-render"]
-    else:  # rl-zoo3's record_video is a script without a function
+    else:  # rl-zoo3's record_video is a script without a function, and has no --num-threads
+        args, num_threads = pop_num_threads(args)
+        if num_threads is not None and num_threads > 0:
+            import torch as th
+
+            th.set_num_threads(num_threads)
 
         def run() -> None:
             runpy.run_module("rl_zoo3.record_video", run_name="__main__")

@@ -127,7 +127,7 @@ def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
     if gl_backend_error() is not None:
         pytest.skip(gl_backend_error())
     main(["record_video", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "20", "--deterministic",
-          "-o", str(tmp_path / "video")])
+          "--num-threads", "1", "-o", str(tmp_path / "video")])
     assert len(list((tmp_path / "video").glob(f"final-model-tdmpcpc2-{ENV}-step-0-to-step-20.mp4"))) == 1
 
 
@@ -203,6 +203,13 @@ def test_continue_training_a_model_saved_without_its_replay_buffer(tmp_path):
     model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_2" / f"{ENV}.zip")
     # Updates waited for horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
     assert model.num_timesteps == 100 and model._n_updates == TDMPCPC2.load(first)._n_updates + 100 - 18
+
+
+def test_num_threads_is_taken_off_for_record_video():
+    from sb3_tdmpc_pc2.zoo import pop_num_threads
+
+    assert pop_num_threads(["--env", ENV, "--num-threads", "2", "-n", "5"]) == (["--env", ENV, "-n", "5"], 2)
+    assert pop_num_threads(["--env", ENV]) == (["--env", ENV], None)
 
 
 def test_help_lists_the_subcommands(capsys):
