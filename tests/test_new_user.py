@@ -179,3 +179,20 @@ def test_renderers_are_released_at_exit_without_close(order):
                             cwd=Path(envs.__file__).parents[1], env={**os.environ, "MUJOCO_GL": "egl"})
     assert result.returncode == 0 and len(result.stdout.splitlines()) == 2
     assert "EGLError" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]
+
+
+def test_readme_paths_resolve_in_a_clone():
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    assert "../" not in text  # nothing outside the repository
+    tops = {path.name for path in root.iterdir() if not path.name.startswith(".")}
+    paths = {match.rstrip("/.,") for match in re.findall(r"(?<![\w/.:-])([\w.-]+/[\w./-]*|[\w-]+\.md)\b", text)}
+    # Repository paths (not outputs, IDs or URLs), without placeholders such as zoo_configs/NAME.yml.
+    placeholders = {"NAME", "ENV", "ALGO", "DIR", "ENV_N", "SEED"}
+    paths = {path for path in paths
+             if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
+    assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
+    assert [path for path in sorted(paths) if not (root / path).exists()] == []
