@@ -621,7 +621,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 raise
             data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=kwargs.get("custom_objects"))
             assert data is not None
-            raise _space_mismatch(f"the model saved at {path}", data["observation_space"], data["action_space"], env) from error
+            saved = data["observation_space"], data["action_space"]
+            raise _space_mismatch(f"the model saved at {path}", *saved, env) from error
         model._pretrained = model._n_updates > 0
         return model
 

@@ -514,7 +514,8 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
                              "or pass --conf-dir.")
         algo = (yaml.load(config.read_text(), Loader=yaml.UnsafeLoader) or {}).get("algo", name)
         if algo not in ALGOS:
-            where = f"{config} says algo: {algo}" if algo != name else f"{name} is not an algorithm and {config} has no algo: key"
+            where = (f"{config} says algo: {algo}" if algo != name
+                     else f"{name} is not an algorithm and {config} has no algo: key")
             raise ValueError(f"--algos {name}: {where}. Name one of {sorted(ALGOS)} in a top-level `algo:` key.")
         resolved[name] = (algo, config.resolve())
     return resolved

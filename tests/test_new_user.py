@@ -15,7 +15,8 @@ SUBPROC_KWARGS = dict(
 )
 
 
-@pytest.mark.parametrize(("env_id", "discount"), [("cartpole-swingup", 0.99), ("h1hand-stand", 0.995), ("Pendulum-v1", 0.975)])
+@pytest.mark.parametrize(("env_id", "discount"),
+                         [("cartpole-swingup", 0.99), ("h1hand-stand", 0.995), ("Pendulum-v1", 0.975)])
 def test_subproc_vec_env_learns(env_id, discount):
     env = make_vec_env(env_id, n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
     try:
@@ -141,8 +142,9 @@ def test_a_foreign_envs_package_is_refused_with_both_paths(tmp_path):
                             env={**os.environ, "PYTHONPATH": str(root)})
     assert result.returncode != 0
     error = result.stderr.strip().splitlines()[-1]
-    assert error.startswith(f"ImportError: Another module named 'envs' ({(tmp_path / 'envs').resolve()}) shadows sb3_tdmpc_pc2's "
-                            f"environment package ({root / 'envs'})") and "Rename your 'envs' folder" in error
+    mine, ours = (tmp_path / "envs").resolve(), root / "envs"
+    assert error.startswith(f"ImportError: Another module named 'envs' ({mine}) shadows sb3_tdmpc_pc2's "
+                            f"environment package ({ours})") and "Rename your 'envs' folder" in error
 
 
 def test_module_qualified_ids_need_no_import():
