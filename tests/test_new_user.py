@@ -2,11 +2,28 @@
 
 from __future__ import annotations
 
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
-from sb3_tdmpc_pc2 import TDMPCPC2
+from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.__main__ import main as cli_main
+from sb3_tdmpc_pc2.presets import PRESETS
+from sb3_tdmpc_pc2.progress import BurstProgress
+from tests.test_envs_dmc import gl_backend_error
+
+#: The repository root (the folder that holds sb3_tdmpc_pc2/ and envs/).
+ROOT = Path(__file__).resolve().parents[1]
 
 #: Small enough for subprocess tests: one MPPI iteration, a short seed phase.
 SUBPROC_KWARGS = dict(
@@ -46,9 +63,6 @@ def test_continue_a_loaded_model_without_its_replay_buffer(tmp_path, tiny_kwargs
 
 
 def test_preset_with_explicit_overrides():
-    from sb3_tdmpc_pc2 import TDMPC2
-    from sb3_tdmpc_pc2.presets import PRESETS
-
     model = TDMPCPC2("Pendulum-v1", preset="cpu-demo")
     demo = PRESETS["cpu-demo"]
     assert (model.batch_size, model.num_samples, model.pretrain_steps) == (64, 64, 300) == tuple(
@@ -66,9 +80,7 @@ def test_preset_with_explicit_overrides():
 
 
 def test_cli_tiny_is_the_cpu_demo_preset(tmp_path):
-    from sb3_tdmpc_pc2.__main__ import main
-
-    main(["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")])
+    cli_main(["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")])
     model = TDMPCPC2.load(tmp_path / "m.zip")
     assert model.num_samples == 64 and model.policy.size.latent_dim == 32 and model.pretrain_steps == 300
 
@@ -82,10 +94,6 @@ def test_learning_only_seed_steps_warns(tiny_kwargs):
 
 
 def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kwargs, capsys, monkeypatch):
-    from stable_baselines3.common.logger import configure
-
-    from sb3_tdmpc_pc2.progress import BurstProgress
-
     monkeypatch.setattr(BurstProgress, "min_interval", 0.0)
     model = TDMPCPC2("Pendulum-v1", verbose=1, **{**tiny_kwargs, "pretrain_steps": 40})
     model.set_logger(configure(str(tmp_path), ["stdout", "csv"]))
@@ -95,7 +103,6 @@ def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kw
     assert lines[0] == "Pretraining burst: 40 updates on the seed data before collection continues."
     assert [line.split(" updates,")[0] for line in lines[1:]] == [f"Pretraining burst: {n}/40" for n in range(2, 41, 2)]
     assert "updates/s, about" in lines[-2] and lines[-2].endswith("left") and "updates/s, done in" in lines[-1]
-    import pandas as pd
 
     log = pd.read_csv(tmp_path / "progress.csv")
     burst = log.dropna(subset=["train/burst_updates"])  # a row per report, during the burst
@@ -104,8 +111,6 @@ def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kw
 
 
 def test_load_or_set_env_with_other_spaces_names_both_and_the_env(tmp_path, tiny_kwargs):
-    import gymnasium as gym
-
     TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
     message = (r"The env 'MountainCarContinuous-v0' does not fit the model saved at .*m\.zip: the model has observation "
                r"space Box\(\[-1\. -1\. -8\.\], \[1\. 1\. 8\.\], \(3,\), float32\) .* the env has Box\(.*\(2,\), float32\)")
@@ -117,9 +122,6 @@ def test_load_or_set_env_with_other_spaces_names_both_and_the_env(tmp_path, tiny
 
 
 def test_image_observations_are_reported_with_the_envs_own_shape():
-    import gymnasium as gym
-    import numpy as np
-
     env = gym.make("Pendulum-v1")
     env.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
     with pytest.raises(TypeError, match=r"\(64, 64, 3\)") as error:
@@ -128,73 +130,47 @@ def test_image_observations_are_reported_with_the_envs_own_shape():
 
 
 def test_a_foreign_envs_package_is_refused_with_both_paths(tmp_path):
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import sb3_tdmpc_pc2
-
-    root = Path(sb3_tdmpc_pc2.__file__).resolve().parents[1]
     (tmp_path / "envs").mkdir()
     (tmp_path / "envs" / "__init__.py").write_text("MY_OWN_ENVS = True\n")  # a user's own envs package in the cwd
     result = subprocess.run([sys.executable, "-c", "import sb3_tdmpc_pc2"], cwd=tmp_path, capture_output=True, text=True,
-                            env={**os.environ, "PYTHONPATH": str(root)})
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert result.returncode != 0
     error = result.stderr.strip().splitlines()[-1]
-    mine, ours = (tmp_path / "envs").resolve(), root / "envs"
+    mine, ours = (tmp_path / "envs").resolve(), ROOT / "envs"
     assert error.startswith(f"ImportError: Another module named 'envs' ({mine}) shadows sb3_tdmpc_pc2's "
                             f"environment package ({ours})") and "Rename your 'envs' folder" in error
 
 
 def test_module_qualified_ids_need_no_import():
     """Gymnasium >= 1.0 has no plugin entry points: ``"envs:ID"`` imports our package as it makes the env."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import envs
-
     code = "import gymnasium as gym; env = gym.make('envs:h1hand-run'); print(env.spec.id, env.observation_space.shape)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                            cwd=Path(envs.__file__).parents[1])
+                            cwd=ROOT)
     assert result.stdout.split() == ["h1hand-run", "(151,)"]
 
 
 @pytest.mark.parametrize("order", [("cartpole-swingup", "h1hand-run"), ("h1hand-run", "cartpole-swingup")])
 def test_renderers_are_released_at_exit_without_close(order):
     """dm-control and mujoco share one EGL display: exiting with both rendering must not print EGLErrors."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import envs
-    from tests.test_envs_dmc import gl_backend_error
-
     if gl_backend_error() is not None:
         pytest.skip(gl_backend_error())
     code = "import gymnasium as gym, envs\n" + "".join(
         f"e{i} = gym.make({env_id!r}, render_mode='rgb_array'); e{i}.reset(seed=0); print(e{i}.render().shape)\n"
         for i, env_id in enumerate(order))
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                            cwd=Path(envs.__file__).parents[1], env={**os.environ, "MUJOCO_GL": "egl"})
+                            cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"})
     assert result.returncode == 0 and len(result.stdout.splitlines()) == 2
     assert "EGLError" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]
 
 
 def test_readme_paths_resolve_in_a_clone():
-    import re
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    text = (root / "README.md").read_text()
+    text = (ROOT / "README.md").read_text()
     assert "../" not in text  # nothing outside the repository
-    tops = {path.name for path in root.iterdir() if not path.name.startswith(".")}
+    tops = {path.name for path in ROOT.iterdir() if not path.name.startswith(".")}
     paths = {match.rstrip("/.,") for match in re.findall(r"(?<![\w/.:-])([\w.-]+/[\w./-]*|[\w-]+\.md)\b", text)}
     # Repository paths (not outputs, IDs or URLs), without placeholders such as zoo_configs/NAME.yml.
     placeholders = {"NAME", "ENV", "ALGO", "DIR", "ENV_N", "SEED"}
     paths = {path for path in paths
              if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
     assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
-    assert [path for path in sorted(paths) if not (root / path).exists()] == []
+    assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
