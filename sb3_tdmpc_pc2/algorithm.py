@@ -6,6 +6,7 @@ import io
 import os
 import pathlib
 import tempfile
+import warnings
 from collections import defaultdict
 from collections.abc import Iterable
 from copy import deepcopy
@@ -22,7 +23,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_vec_wrapper
 
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.compile import maybe_compile
@@ -39,6 +41,8 @@ from sb3_tdmpc_pc2.losses import (
 from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
+from sb3_tdmpc_pc2.presets import accepts_preset
+from sb3_tdmpc_pc2.progress import BurstProgress
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
 
@@ -47,6 +51,25 @@ def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
     """The file SB3 would write for ``path`` (it appends ``suffix`` when the name has none)."""
     path = pathlib.Path(path)
     return path if path.suffix else path.with_suffix(suffix)
+
+
+def _env_name(env: Any) -> str:
+    """The env's ID if it has one (``'Pendulum-v1'``), else its class name, for error messages."""
+    spec = None
+    if isinstance(env, VecEnv):
+        spec = env.get_attr("spec", indices=0)[0] if env.has_attr("spec") else None
+    elif isinstance(env, gym.Env):
+        spec = env.spec
+    return repr(spec.id) if spec is not None else type(getattr(env, "unwrapped", env)).__name__
+
+
+def _space_mismatch(source: str, observation_space: spaces.Space, action_space: spaces.Space, env: Any) -> ValueError:
+    """The error for an env whose spaces differ from the model's."""
+    return ValueError(
+        f"The env {_env_name(env)} does not fit {source}: the model has observation space {observation_space} and "
+        f"action space {action_space}, the env has {env.observation_space} and {env.action_space}. Use an env with "
+        "the model's spaces (the ID it was trained on, with the same wrappers), or load without `env=` to only predict."
+    )
 
 
 def _write_atomically(path: pathlib.Path, write: Any) -> None:
@@ -119,6 +142,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
     :param vmin: lowest bin (symlog space)
     :param vmax: highest bin (symlog space)
     :param model_size: world-model preset (1, 5, 19, 48, 317); sizes in ``policy_kwargs`` override it
+    :param preset: a named configuration from :data:`sb3_tdmpc_pc2.presets.PRESETS` (``"cpu-demo"``); the
+        keywords given explicitly override its values
     :param episodic: ``True``: true terminations do not bootstrap; ``False``: bootstrap through them
         (the reference code, for faithful reproductions)
     :param replay_buffer_class: ``PlannerReplayBuffer`` or a subclass
@@ -138,6 +163,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
     policy: TDMPCPolicy
     replay_buffer: PlannerReplayBuffer
 
+    @accepts_preset
     def __init__(
         self,
         policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy",
@@ -175,6 +201,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         vmin: float = -10.0,
         vmax: float = 10.0,
         model_size: int = 5,
+        preset: str | None = None,  # resolved by @accepts_preset before this body runs
         episodic: bool = True,
         replay_buffer_class: type[PlannerReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
@@ -223,7 +250,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.episodic = episodic
         self._validate_hyperparameters()
         if self.env is not None:
-            self._check_spaces(self.observation_space, self.action_space)
+            transposed = unwrap_vec_wrapper(self.env, VecTransposeImage)  # report the env's own image shape
+            own_space = transposed.venv.observation_space if transposed is not None else self.observation_space
+            self._check_spaces(own_space, self.action_space)
             if _init_setup_model:
                 episode_length = None
                 if discount is None or learning_starts is None:
@@ -296,10 +325,10 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def _episode_length(env: VecEnv, need: bool) -> int | None:
         """The time limit of the env: its spec, a TimeLimit wrapper, or the env's own ``episode_length``."""
         for attr in ("spec", "_max_episode_steps", "episode_length"):
-            try:
-                value = env.get_attr(attr, indices=0)[0]
-            except AttributeError:
+            # has_attr first: a missing attribute kills a SubprocVecEnv worker instead of raising here.
+            if not env.has_attr(attr):
                 continue
+            value = env.get_attr(attr, indices=0)[0]
             value = getattr(value, "max_episode_steps", value)
             if isinstance(value, (int, np.integer)) and value > 0:
                 return int(value)
@@ -384,6 +413,13 @@ class TDMPCPC2(OffPolicyAlgorithm):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
             self._reset_rollout_state()  # the env was reset: start fresh episodes
+        if self._total_timesteps <= self.learning_starts:
+            warnings.warn(
+                f"learn() stops at step {self._total_timesteps}, within the seed phase (learning_starts = "
+                f"{self.learning_starts} random steps): nothing will be learned. Train for more than "
+                f"{self.learning_starts} steps, or pass a smaller `learning_starts=`.",
+                stacklevel=4,
+            )
         return result
 
     # ------------------------------------------------------------------ collection
@@ -477,8 +513,32 @@ class TDMPCPC2(OffPolicyAlgorithm):
             for group in optimizer.param_groups:
                 group["lr"] = lr * group.get("lr_scale", 1.0)
 
+    def _replay_buffer_ready(self, batch_size: int) -> bool:
+        """Whether the buffer holds enough steps to sample a batch of windows.
+
+        Each env's stream needs ``horizon + batch_size / n_envs`` steps (the windows of ``horizon + 1``
+        steps that one batch draws). This is not the case after loading a model without its replay
+        buffer (rl-zoo3's ``--trained-agent``), or with ``learning_starts`` below it: updates then wait,
+        and resume at the usual rate without a burst. Logged once per wait.
+        """
+        needed = self.horizon + -(-batch_size // self.n_envs)
+        stored = self.replay_buffer.size()
+        if stored >= needed:
+            self._announced_wait = False
+            return True
+        if not getattr(self, "_announced_wait", False):
+            self._announced_wait = True
+            self.logger.info(
+                f"The replay buffer holds {stored} steps per env: updates wait until it holds {needed} "
+                f"(horizon + batch_size / n_envs), then continue at one update per step."
+            )
+        return False
+
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        if not self._pretrained:
+        if not self._replay_buffer_ready(batch_size):
+            return
+        burst = not self._pretrained
+        if burst:
             # The seed-phase burst: as many updates as seed steps, at once.
             gradient_steps = self.pretrain_steps if self.pretrain_steps is not None else max(self.learning_starts, 1)
             self._pretrained = True
@@ -487,9 +547,17 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.policy.model_optimizer, self.policy.pi_optimizer])
         stats: dict[str, list[th.Tensor]] = defaultdict(list)
-        for _ in range(gradient_steps):
+        progress = None
+        if burst:
+            progress = BurstProgress(gradient_steps, self.logger, self.num_timesteps, self._n_updates, self.verbose,
+                                     progress_bar=getattr(self, "_show_progress_bar", False))
+        for done in range(1, gradient_steps + 1):
             for key, value in self._update(batch_size).items():
                 stats[key].append(value.detach())
+            if progress is not None:
+                progress.update(done, stats)
+        if progress is not None:
+            progress.close()
         self.policy.set_training_mode(False)
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -583,6 +651,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfTDMPCPC2:
+        self._show_progress_bar = progress_bar  # the pretraining burst shows its own bar
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -604,6 +673,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_plan_std_log",
             "_pi_episodes",
             "_pi_collected_log",
+            "_announced_wait",
+            "_show_progress_bar",
             "_world_model_loss",
             "_policy_loss",
         ]
@@ -630,9 +701,26 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     @classmethod
     def load(cls, path, env: GymEnv | None = None, **kwargs):  # type: ignore[override]
-        model = super().load(path, env=env, **kwargs)
+        try:
+            model = super().load(path, env=env, **kwargs)
+        except ValueError as error:
+            if env is None or "spaces do not match" not in str(error):
+                raise
+            data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=kwargs.get("custom_objects"))
+            assert data is not None
+            saved = data["observation_space"], data["action_space"]
+            raise _space_mismatch(f"the model saved at {path}", *saved, env) from error
         model._pretrained = model._n_updates > 0
         return model
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Set the env to learn on, as SB3 does; an env with other spaces is refused with both spaces named."""
+        try:
+            super().set_env(env, force_reset)
+        except ValueError as error:
+            if "spaces do not match" not in str(error):
+                raise
+            raise _space_mismatch("this model", self.observation_space, self.action_space, env) from error
 
 
 class TDMPC2(TDMPCPC2):

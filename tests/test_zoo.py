@@ -127,7 +127,7 @@ def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
     if gl_backend_error() is not None:
         pytest.skip(gl_backend_error())
     main(["record_video", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "20", "--deterministic",
-          "-o", str(tmp_path / "video")])
+          "--num-threads", "1", "-o", str(tmp_path / "video")])
     assert len(list((tmp_path / "video").glob(f"final-model-tdmpcpc2-{ENV}-step-0-to-step-20.mp4"))) == 1
 
 
@@ -181,3 +181,55 @@ def test_sampler_keeps_the_population_consistent():
         assert 1 <= params["num_elites"] <= params["num_samples"] and params["num_pi_trajs"] < params["num_samples"]
         assert set(params) <= set(inspect.signature(TDMPCPC2).parameters)
     assert sample_tdmpc_params(optuna.trial.FixedTrial({**trial.params, "num_samples": 512}), 1, 1, {})["num_elites"] == 64
+
+
+def test_train_with_subprocess_envs(tmp_path):
+    """``--vec-env subproc`` on a DMControl ID (whose spec has no time limit: it is read through the workers)."""
+    logs = tmp_path / "logs"
+    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "300", "-f", str(logs), "--eval-freq", "-1",
+          "--vec-env", "subproc", *COMMON, "--hyperparams", *TINY, "n_envs:2"])
+    model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_1" / f"{ENV}.zip")
+    assert model.num_timesteps == 300 and model.n_envs == 2 and model.gamma == pytest.approx(0.99)
+
+
+def test_continue_training_a_model_saved_without_its_replay_buffer(tmp_path):
+    logs = tmp_path / "logs"
+    args = ["--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "--eval-freq", "-1", *COMMON, "--hyperparams", *TINY]
+    main(["train", "-n", "150", *args])
+    first = logs / "tdmpcpc2" / f"{ENV}_1" / f"{ENV}.zip"
+    assert not (first.parent / "replay_buffer.pkl").exists()
+    # rl-zoo3 restarts the step count; learning_starts:0 continues with the planner at once, on an empty buffer.
+    main(["train", "-n", "100", "--trained-agent", str(first), *args, "learning_starts:0"])
+    model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_2" / f"{ENV}.zip")
+    # Updates waited for horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
+    assert model.num_timesteps == 100 and model._n_updates == TDMPCPC2.load(first)._n_updates + 100 - 18
+
+
+def test_num_threads_is_taken_off_for_record_video():
+    from sb3_tdmpc_pc2.zoo import pop_num_threads
+
+    assert pop_num_threads(["--env", ENV, "--num-threads", "2", "-n", "5"]) == (["--env", ENV, "-n", "5"], 2)
+    assert pop_num_threads(["--env", ENV]) == (["--env", ENV], None)
+
+
+def test_help_lists_the_subcommands(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for script in ("train", "enjoy", "record_video"):
+        assert f"\n  {script} " in out
+    with pytest.raises(SystemExit, match="subcommands:"):
+        main([])
+
+
+def test_enjoy_without_a_display_does_not_render(tmp_path, monkeypatch, capsys):
+    logs = tmp_path / "logs"
+    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "110", "-f", str(logs), "--eval-freq", "-1", *COMMON,
+          "--hyperparams", *TINY])
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    capsys.readouterr()
+    main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "5", "--num-threads", "1"])  # as in README
+    assert "No display: running without rendering (--no-render)" in capsys.readouterr().out

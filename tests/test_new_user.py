@@ -1,0 +1,176 @@
+"""What a new user hits (issue #10): subprocess envs, continuing a loaded model, feedback, presets, errors."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
+from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.__main__ import main as cli_main
+from sb3_tdmpc_pc2.presets import PRESETS
+from sb3_tdmpc_pc2.progress import BurstProgress
+from tests.test_envs_dmc import gl_backend_error
+
+#: The repository root (the folder that holds sb3_tdmpc_pc2/ and envs/).
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Small enough for subprocess tests: one MPPI iteration, a short seed phase.
+SUBPROC_KWARGS = dict(
+    learning_starts=100, pretrain_steps=10, batch_size=16, buffer_size=2000, num_samples=16, num_elites=4,
+    num_pi_trajs=2, iterations=1, policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
+)
+
+
+@pytest.mark.parametrize(("env_id", "discount"),
+                         [("cartpole-swingup", 0.99), ("h1hand-stand", 0.995), ("Pendulum-v1", 0.975)])
+def test_subproc_vec_env_learns(env_id, discount):
+    env = make_vec_env(env_id, n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
+    try:
+        model = TDMPCPC2(env, seed=0, **SUBPROC_KWARGS)
+        assert model.gamma == pytest.approx(discount)  # the time limit read through the workers
+        model.learn(300)
+        assert model.num_timesteps == 300 and model.replay_buffer.size() == 150
+        # the burst once 100 steps are in (at step 102: 2 envs), then one update per transition
+        assert model._n_updates == 10 + (300 - 102)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("steps", [50, 500])
+def test_continue_a_loaded_model_without_its_replay_buffer(tmp_path, tiny_kwargs, steps, capsys):
+    model = TDMPCPC2("Pendulum-v1", seed=0, **tiny_kwargs)
+    model.learn(150)
+    model.save(tmp_path / "model")
+    loaded = TDMPCPC2.load(tmp_path / "model.zip", verbose=1)  # no replay buffer: rl-zoo3's --trained-agent
+    loaded.set_env(make_vec_env("Pendulum-v1", seed=1))
+    before = loaded._n_updates
+    loaded.learn(steps, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 150 + steps
+    # Updates wait until the buffer holds horizon + batch_size = 3 + 16 steps, then one per step: no second burst.
+    assert loaded._n_updates == before + steps - 18
+    assert capsys.readouterr().out.count("updates wait until it holds 19") == 1  # said once
+
+
+def test_preset_with_explicit_overrides():
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo")
+    demo = PRESETS["cpu-demo"]
+    assert (model.batch_size, model.num_samples, model.pretrain_steps) == (64, 64, 300) == tuple(
+        demo[k] for k in ("batch_size", "num_samples", "pretrain_steps"))
+    assert model.policy.size.latent_dim == 32 and model.planner_config.iterations == 3
+    # Explicit keywords win, even when equal to the constructor's default; policy_kwargs merge key by key.
+    model = TDMPC2("Pendulum-v1", preset="cpu-demo", batch_size=256, policy_kwargs=dict(num_q=3))
+    assert model.batch_size == 256 and model.prior_coef == 0.0 and model.num_samples == 64
+    assert (model.policy.size.latent_dim, model.policy.size.num_q) == (32, 3)
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo", model_size=1)  # an explicit size replaces the preset's
+    assert model.policy.size.latent_dim == 128 and model.num_samples == 64
+    assert PRESETS["cpu-demo"] == demo and demo["policy_kwargs"]["latent_dim"] == 32  # the preset is not mutated
+    with pytest.raises(ValueError, match="cpu-demo"):
+        TDMPCPC2("Pendulum-v1", preset="gpu-demo")
+
+
+def test_cli_tiny_is_the_cpu_demo_preset(tmp_path):
+    cli_main(["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")])
+    model = TDMPCPC2.load(tmp_path / "m.zip")
+    assert model.num_samples == 64 and model.policy.size.latent_dim == 32 and model.pretrain_steps == 300
+
+
+def test_learning_only_seed_steps_warns(tiny_kwargs):
+    model = TDMPCPC2("Pendulum-v1", **tiny_kwargs)  # learning_starts=100
+    with pytest.warns(UserWarning, match=r"within the seed phase \(learning_starts = 100") as record:
+        model.learn(100)
+    assert record[0].filename == __file__  # points at the caller's learn()
+    assert model._n_updates == 0
+
+
+def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kwargs, capsys, monkeypatch):
+    monkeypatch.setattr(BurstProgress, "min_interval", 0.0)
+    model = TDMPCPC2("Pendulum-v1", verbose=1, **{**tiny_kwargs, "pretrain_steps": 40})
+    model.set_logger(configure(str(tmp_path), ["stdout", "csv"]))
+    model.learn(101, progress_bar=True)  # the burst at step 101, nothing after it
+    out = capsys.readouterr().out
+    lines = [line for line in out.splitlines() if line.startswith("Pretraining burst: ")]
+    assert lines[0] == "Pretraining burst: 40 updates on the seed data before collection continues."
+    assert [line.split(" updates,")[0] for line in lines[1:]] == [f"Pretraining burst: {n}/40" for n in range(2, 41, 2)]
+    assert "updates/s, about" in lines[-2] and lines[-2].endswith("left") and "updates/s, done in" in lines[-1]
+
+    log = pd.read_csv(tmp_path / "progress.csv")
+    burst = log.dropna(subset=["train/burst_updates"])  # a row per report, during the burst
+    assert burst["train/burst_updates"].tolist() == list(range(2, 41, 2))
+    assert burst["train/consistency_loss"].notna().all() and (burst["train/burst_updates_per_s"] > 0).all()
+
+
+def test_load_or_set_env_with_other_spaces_names_both_and_the_env(tmp_path, tiny_kwargs):
+    TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
+    message = (r"The env 'MountainCarContinuous-v0' does not fit the model saved at .*m\.zip: the model has observation "
+               r"space Box\(\[-1\. -1\. -8\.\], \[1\. 1\. 8\.\], \(3,\), float32\) .* the env has Box\(.*\(2,\), float32\)")
+    with pytest.raises(ValueError, match=message):
+        TDMPCPC2.load(tmp_path / "m.zip", env=gym.make("MountainCarContinuous-v0"))
+    model = TDMPCPC2.load(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match=r"The env 'MountainCarContinuous-v0' does not fit this model: .*\(3,\).*\(2,\)"):
+        model.set_env(make_vec_env("MountainCarContinuous-v0"))
+
+
+def test_image_observations_are_reported_with_the_envs_own_shape():
+    env = gym.make("Pendulum-v1")
+    env.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    with pytest.raises(TypeError, match=r"\(64, 64, 3\)") as error:
+        TDMPCPC2(env)
+    assert "(3, 64, 64)" not in str(error.value)  # not SB3's transposed view
+
+
+def test_a_foreign_envs_package_is_refused_with_both_paths(tmp_path):
+    (tmp_path / "envs").mkdir()
+    (tmp_path / "envs" / "__init__.py").write_text("MY_OWN_ENVS = True\n")  # a user's own envs package in the cwd
+    result = subprocess.run([sys.executable, "-c", "import sb3_tdmpc_pc2"], cwd=tmp_path, capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert result.returncode != 0
+    error = result.stderr.strip().splitlines()[-1]
+    mine, ours = (tmp_path / "envs").resolve(), ROOT / "envs"
+    assert error.startswith(f"ImportError: Another module named 'envs' ({mine}) shadows sb3_tdmpc_pc2's "
+                            f"environment package ({ours})") and "Rename your 'envs' folder" in error
+
+
+def test_module_qualified_ids_need_no_import():
+    """Gymnasium >= 1.0 has no plugin entry points: ``"envs:ID"`` imports our package as it makes the env."""
+    code = "import gymnasium as gym; env = gym.make('envs:h1hand-run'); print(env.spec.id, env.observation_space.shape)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                            cwd=ROOT)
+    assert result.stdout.split() == ["h1hand-run", "(151,)"]
+
+
+@pytest.mark.parametrize("order", [("cartpole-swingup", "h1hand-run"), ("h1hand-run", "cartpole-swingup")])
+def test_renderers_are_released_at_exit_without_close(order):
+    """dm-control and mujoco share one EGL display: exiting with both rendering must not print EGLErrors."""
+    if gl_backend_error() is not None:
+        pytest.skip(gl_backend_error())
+    code = "import gymnasium as gym, envs\n" + "".join(
+        f"e{i} = gym.make({env_id!r}, render_mode='rgb_array'); e{i}.reset(seed=0); print(e{i}.render().shape)\n"
+        for i, env_id in enumerate(order))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert result.returncode == 0 and len(result.stdout.splitlines()) == 2
+    assert "EGLError" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]
+
+
+def test_readme_paths_resolve_in_a_clone():
+    text = (ROOT / "README.md").read_text()
+    assert "../" not in text  # nothing outside the repository
+    tops = {path.name for path in ROOT.iterdir() if not path.name.startswith(".")}
+    paths = {match.rstrip("/.,") for match in re.findall(r"(?<![\w/.:-])([\w.-]+/[\w./-]*|[\w-]+\.md)\b", text)}
+    # Repository paths (not outputs, IDs or URLs), without placeholders such as zoo_configs/NAME.yml.
+    placeholders = {"NAME", "ENV", "ALGO", "DIR", "ENV_N", "SEED"}
+    paths = {path for path in paths
+             if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
+    assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
+    assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
