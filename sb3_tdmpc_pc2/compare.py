@@ -13,8 +13,10 @@ entry, ``--eval-freq``, ``--eval-episodes``) are refused: each run stores its se
 share ``--out``.
 
 An ``--algos`` entry NAME uses ``CONF_DIR/NAME.yml``. NAME is an algorithm (``tdmpcpc2``, ``sac``, ...)
-or a variant whose config names its algorithm in a top-level ``algo:`` key (``zoo_configs/tdmpcpc2_bc.yml``
-with ``algo: tdmpcpc2``); its runs are labelled and stored as NAME.
+or a variant whose config names its algorithm in a top-level ``algo:`` key; its runs are labelled and
+stored as NAME. A variant either holds its own env entries, or derives them from another config of
+the folder: ``base: tdmpcpc2.yml`` and ``hyperparams: {policy_objective: awac}`` (each entry of the
+base with these keys set), as ``zoo_configs/awac.yml`` does.
 
 Evaluations lie on the ``--eval-freq`` grid up to ``--timesteps``, plus one at the last step run.
 Off-policy algorithms stop at ``--timesteps``; PPO finishes its last rollout (``n_envs * n_steps``
@@ -124,10 +126,16 @@ def restore_replay_buffer(buffer: Any) -> None:
 
 def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | None]:
     """Constructor keywords, ``n_envs`` and ``VecNormalize`` keywords (or ``None``) of the zoo entry."""
+    import yaml
     from rl_zoo3.exp_manager import ExperimentManager
 
-    zoo_dir = str(Path(spec.run_dir) / "zoo")
-    manager = ExperimentManager(argparse.Namespace(), spec.algo, spec.env, zoo_dir, config=spec.config)
+    zoo_dir = Path(spec.run_dir) / "zoo"
+    config = Path(spec.config)
+    if _read_yaml(config).get("base") is not None:  # a derived variant: its entry, written out for rl-zoo3
+        zoo_dir.mkdir(parents=True, exist_ok=True)
+        config = zoo_dir / "config.yml"
+        config.write_text(yaml.dump({spec.env: _raw_entry(Path(spec.config), spec.env)}))
+    manager = ExperimentManager(argparse.Namespace(), spec.algo, spec.env, str(zoo_dir), config=str(config))
     hyperparams, _ = manager.read_hyperparameters()
     hyperparams, *_ = manager._preprocess_hyperparams(hyperparams)
     normalize = dict(manager.normalize_kwargs) if manager.normalize else None
@@ -499,8 +507,6 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
 
     :raises ValueError: for a missing config file, or an algorithm that rl-zoo3 does not know
     """
-    import yaml
-
     from sb3_tdmpc_pc2.zoo import register
 
     register()
@@ -512,7 +518,7 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
         if not config.is_file():
             raise ValueError(f"--algos {name}: no config {config}. Give the name of a file in {conf_dir} (without .yml), "
                              "or pass --conf-dir.")
-        algo = (yaml.load(config.read_text(), Loader=yaml.UnsafeLoader) or {}).get("algo", name)
+        algo = _read_yaml(config).get("algo", name)
         if algo not in ALGOS:
             where = (f"{config} says algo: {algo}" if algo != name
                      else f"{name} is not an algorithm and {config} has no algo: key")
@@ -532,14 +538,30 @@ def check_reference(reference: Path, env: str) -> None:
                          "Leave --reference out for this env, or add the published curve.")
 
 
-def _entry(config: Path, env: str) -> dict[str, Any]:
-    """The config's entry for ``env``, as plain JSON data (the settings a run is checked against)."""
+def _read_yaml(path: Path) -> dict[str, Any]:
     import yaml
 
-    entries = yaml.load(config.read_text(), Loader=yaml.UnsafeLoader) or {}
-    if env not in entries:
+    return yaml.load(path.read_text(), Loader=yaml.UnsafeLoader) or {}
+
+
+def _raw_entry(config: Path, env: str) -> dict[str, Any]:
+    """The config's entry for ``env``; for a derived variant, the base's entry with the variant's keys set."""
+    data = _read_yaml(config)
+    if data.get("base") is not None:
+        base = config.parent / data["base"]
+        if not base.is_file():
+            raise ValueError(f"{config} derives from base: {data['base']}, but there is no {base}.")
+        entry = dict(_raw_entry(base, env))
+        entry.update(data.get("hyperparams") or {})
+        return entry
+    if env not in data:
         raise ValueError(f"{config} has no entry for {env}: add one (e.g. `{env}: {{<<: *default}}`).")
-    return json.loads(json.dumps(entries[env], default=repr))
+    return data[env]
+
+
+def _entry(config: Path, env: str) -> dict[str, Any]:
+    """The config's entry for ``env``, as plain JSON data (the settings a run is checked against)."""
+    return json.loads(json.dumps(_raw_entry(config, env), default=repr))
 
 
 def plan_run(spec: RunSpec) -> str:

@@ -153,6 +153,43 @@ def test_algos_names_map_to_their_config_and_algorithm(tmp_path):
         resolve_algos(["missing"], tmp_path)
 
 
+def test_derived_variants_run_side_by_side_under_their_names(tmp_path):
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    (conf / "tdmpcpc2.yml").write_text(TINY_TDMPC)
+    (conf / "awac.yml").write_text("algo: tdmpcpc2\nbase: tdmpcpc2.yml\nhyperparams:\n  policy_objective: awac\n")
+    out = tmp_path / "out"
+    table = main(["--env", "Pendulum-v1", "--algos", "tdmpcpc2", "awac", "--seeds", "1", "--timesteps", "200",
+                  "--eval-freq", "200", "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf),
+                  "--num-cpus", "2", "--bootstrap-reps", "20", "--backend", "local"])
+    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines() if line.startswith("| ")]
+    assert {"tdmpcpc2", "awac"} <= set(rows)
+    spec = json.loads((out / "runs" / "awac" / "seed_0" / "spec.json").read_text())
+    assert spec["algo"] == "tdmpcpc2" and spec["hyperparams"]["policy_objective"] == "awac"
+    assert spec["hyperparams"]["num_samples"] == 16  # the base's entry, one key changed
+    for name, objective in (("awac", "awac"), ("tdmpcpc2", "tdmpcpc2")):
+        model = TDMPCPC2.load(out / "runs" / name / "seed_0" / "final_model.zip")
+        assert model.policy_objective == objective
+
+
+@pytest.mark.parametrize("folder, env_id", [("", "dog-trot"), ("cpu_small", "cartpole-swingup")])
+def test_shipped_variant_configs_derive_from_their_algorithm(folder, env_id):
+    from sb3_tdmpc_pc2.compare import _entry, resolve_algos
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    conf = CONFIG_DIR / folder if folder else CONFIG_DIR
+    variants = {"tdmpc_bc": ("policy_objective", "tdmpc_bc"), "tdmpc_bc_mean": ("policy_objective", "tdmpc_bc_mean"),
+                "bc": ("policy_objective", "bc"), "awac": ("policy_objective", "awac"),
+                "tdmpcpc2_mix": ("nominal_policy_prob", 0.5), "tdmpc2_mix": ("nominal_policy_prob", 0.5)}
+    resolved = resolve_algos(list(variants), conf)
+    for name, (key, value) in variants.items():
+        algo, config = resolved[name]
+        entry, base = _entry(config, env_id), _entry(conf / f"{algo}.yml", env_id)
+        assert entry == {**base, key: value}
+
+
 def test_reference_must_exist_and_hold_the_env(tmp_path):
     args = ["--env", "Pendulum-v1", "--algos", "sac", "--timesteps", "100", "--out", str(tmp_path / "out")]
     with pytest.raises(ValueError, match="no such folder"):
