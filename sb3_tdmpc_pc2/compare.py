@@ -397,8 +397,15 @@ def load_reference(reference: Path, env: str) -> dict[str, Any]:
     return {path.parent.name: pd.read_csv(path) for path in sorted(reference.glob(f"*/{env}.csv"))}
 
 
-def report(out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps: int, reference: Path | None = None) -> str:
-    """Write ``learning_curves.png``, ``value_bias.png`` and ``results.md``; return the Markdown."""
+def report(
+    out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps: int, reference: Path | None = None,
+    report_steps: Sequence[int] = (),
+) -> str:
+    """Write ``learning_curves.png``, ``value_bias.png`` and ``results.md``; return the Markdown.
+
+    :param report_steps: also tabulate IQM, mean and value bias at these steps (the last evaluation at or
+        before each), beside the published curves' mean there
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -462,6 +469,8 @@ def report(out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps:
             f"| {algo} | {data['mean_reward'].shape[0]} | {data['timesteps'][-1]} | {fmt(*estimates[algo]['iqm'])} | "
             f"{fmt(*estimates[algo]['mean'])} | {pi_return} | {value_bias} | {data['seconds'].mean() / 60:.1f} |"
         )
+    if report_steps:
+        lines += steps_table(results, estimates, bias, report_steps, load_reference(reference, env) if reference else {})
     overshoots = [f"{algo} ran {data['steps_run'].max()} steps for --timesteps {data['steps_requested'].max()}"
                   for algo, data in results.items() if (data["steps_run"] > data["steps_requested"]).any()]
     if overshoots:
@@ -469,6 +478,36 @@ def report(out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps:
     text = "\n".join(lines) + "\n"
     (out / "results.md").write_text(text)
     return text
+
+
+def steps_table(
+    results: dict[str, dict[str, np.ndarray]], estimates: dict[str, Any], bias: dict[str, Any],
+    steps: Sequence[int], published: dict[str, Any],
+) -> list[str]:
+    """Markdown rows of IQM and mean return [95 % CI] and value bias at each of ``steps``, per algorithm."""
+    lines = ["", "At selected steps (the last evaluation at or before each; 95 % stratified-bootstrap CIs):", "",
+             "| algo | step | IQM return | mean return | value bias % (IQM) |", "|---|---|---|---|---|"]
+
+    def cell(point: np.ndarray, ci: np.ndarray, i: int) -> str:
+        return f"{point[i]:.1f} [{ci[0, i]:.1f}, {ci[1, i]:.1f}]"
+
+    for algo, data in results.items():
+        for step in steps:
+            at = np.flatnonzero(data["timesteps"] <= step)
+            if at.size == 0:
+                continue
+            i = int(at[-1])
+            label = str(step) if data["timesteps"][i] == step else f"{step} (at {data['timesteps'][i]})"
+            value_bias = cell(*bias[algo]["iqm"], i) if algo in bias else "-"
+            lines.append(f"| {algo} | {label} | {cell(*estimates[algo]['iqm'], i)} | {cell(*estimates[algo]['mean'], i)} "
+                         f"| {value_bias} |")
+    for name, frame in published.items():
+        for step in steps:
+            rewards = frame.loc[frame["step"] == step, "reward"]
+            if len(rewards):
+                lines.append(f"| {name} (published, {len(rewards)} seeds) | {step} | – | {rewards.mean():.1f} "
+                             f"[{rewards.min():.1f}, {rewards.max():.1f}] (min, max) | – |")
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------- CLI
@@ -494,6 +533,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="torch threads per run (default: cores / parallel runs, at least 1; 1 on a cluster)")
     parser.add_argument("--max-retries", type=int, default=3, help="restarts of a run that dies")
     parser.add_argument("--bootstrap-reps", type=int, default=2000, help="stratified-bootstrap replicates")
+    parser.add_argument("--report-steps", type=int, nargs="*", default=[],
+                        help="also tabulate the results at these steps (e.g. 25000 50000 100000)")
     parser.add_argument("--device", default="auto")
     # Testing: "NAME:SEED:STEP" kills that run's process (SIGKILL) when it reaches STEP, on its first attempt.
     parser.add_argument("--fault-at", default=None, help=argparse.SUPPRESS)
@@ -646,7 +687,8 @@ def main(argv: Sequence[str] | None = None) -> str:
             run_dirs.append(spec.run_dir)
     if run_dirs:
         run_grid(run_dirs, args.backend, args.address, args.num_cpus, args.max_retries, threads)
-    text = report(out, args.env, load_runs(out, list(algos), range(args.seeds)), args.bootstrap_reps, args.reference)
+    text = report(out, args.env, load_runs(out, list(algos), range(args.seeds)), args.bootstrap_reps, args.reference,
+                  args.report_steps)
     print(text)
     return text
 

@@ -163,9 +163,13 @@ def test_derived_variants_run_side_by_side_under_their_names(tmp_path):
     out = tmp_path / "out"
     table = main(["--env", "Pendulum-v1", "--algos", "tdmpcpc2", "awac", "--seeds", "1", "--timesteps", "200",
                   "--eval-freq", "200", "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf),
-                  "--num-cpus", "2", "--bootstrap-reps", "20", "--backend", "local"])
+                  "--num-cpus", "2", "--bootstrap-reps", "20", "--backend", "local", "--report-steps", "150", "200"])
     rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines() if line.startswith("| ")]
     assert {"tdmpcpc2", "awac"} <= set(rows)
+    # --report-steps: one row per algo and step; 150 falls back to the last evaluation before it (none here)
+    at_steps = [line.split(" | ")[:2] for line in table.split("At selected steps")[1].splitlines() if line.startswith("| ")]
+    assert ["| tdmpcpc2", "200"] in at_steps and ["| awac", "200"] in at_steps
+    assert not any(step.startswith("150") for _, step in at_steps)
     spec = json.loads((out / "runs" / "awac" / "seed_0" / "spec.json").read_text())
     assert spec["algo"] == "tdmpcpc2" and spec["hyperparams"]["policy_objective"] == "awac"
     assert spec["hyperparams"]["num_samples"] == 16  # the base's entry, one key changed
