@@ -7,7 +7,6 @@ import os
 import pathlib
 import tempfile
 import warnings
-from collections import defaultdict
 from collections.abc import Iterable
 from copy import deepcopy
 from typing import Any, ClassVar, TypeVar
@@ -27,7 +26,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_vec_wrapper
 
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
-from sb3_tdmpc_pc2.compile import maybe_compile
+from sb3_tdmpc_pc2.compile import cxx_compiler_available, maybe_compile
 from sb3_tdmpc_pc2.losses import (
     PolicyLoss,
     awac_policy_loss,
@@ -45,6 +44,9 @@ from sb3_tdmpc_pc2.presets import accepts_preset
 from sb3_tdmpc_pc2.progress import BurstProgress
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
+
+#: ``compile="auto"`` (the default) compiles for a ``learn`` that plans at least this many steps.
+AUTO_COMPILE_MIN_STEPS = 10_000
 
 
 def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
@@ -379,7 +381,13 @@ class TDMPCPC2(OffPolicyAlgorithm):
             planner=self.planner_config,
             **policy_kwargs,
         ).to(self.device)
-        self._world_model_loss = maybe_compile(world_model_loss, self.policy.compile, self.device)
+        self._use_compiled(self.policy.compile is True)
+        self._convert_train_freq()
+        self._pretrained = False
+        self._reset_rollout_state()
+
+    def _use_compiled(self, enabled: bool) -> None:
+        """Run the plan and both losses compiled (``torch.compile``, eager fallback) or eagerly."""
         objective = {
             "tdmpcpc2": policy_loss,
             "tdmpc2": tdmpc2_policy_loss,
@@ -388,10 +396,17 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "bc": likelihood_policy_loss,
             "awac": awac_policy_loss,
         }[self.policy_objective]
-        self._policy_loss = maybe_compile(objective, self.policy.compile, self.device)
-        self._convert_train_freq()
-        self._pretrained = False
-        self._reset_rollout_state()
+        self._world_model_loss = maybe_compile(world_model_loss, enabled, self.device)
+        self._policy_loss = maybe_compile(objective, enabled, self.device)
+        self.policy.use_compiled(enabled)
+        self._compiled = enabled
+
+    def _compile_pays(self) -> bool:
+        """Whether ``compile="auto"`` compiles for this ``learn``: on CPU (where it was measured faster, see
+        BENCHMARKS.md), with a C++ compiler for Inductor, and at least :data:`AUTO_COMPILE_MIN_STEPS`
+        planned steps ahead, so that the compile time (a minute or two) is paid back."""
+        planned = self._total_timesteps - max(self.num_timesteps, self.learning_starts)
+        return self.device.type == "cpu" and planned >= AUTO_COMPILE_MIN_STEPS and cxx_compiler_available()
 
     def _reset_rollout_state(self) -> None:
         self._warm_start: th.Tensor | None = None
@@ -401,6 +416,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self._plan_std_log: list[float] = []
         self._pi_episodes = np.zeros(self.n_envs, dtype=bool)  # envs whose current episode pi collects
         self._pi_collected_log: list[float] = []
+        self._train_sums: dict[str, th.Tensor] = {}  # train/* sums since the last dump
+        self._train_count = 0
 
     def _setup_learn(
         self,
@@ -413,6 +430,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
             self._reset_rollout_state()  # the env was reset: start fresh episodes
+        if self.policy.compile == "auto" and not self._compiled and self._compile_pays():
+            self._use_compiled(True)
+            self.logger.info(
+                "Compiling the planner and the losses (torch.compile): the first plan and the first updates take a "
+                "minute or two. policy_kwargs=dict(compile=False) keeps them eager."
+            )
         if self._total_timesteps <= self.learning_starts:
             warnings.warn(
                 f"learn() stops at step {self._total_timesteps}, within the seed phase (learning_starts = "
@@ -546,23 +569,30 @@ class TDMPCPC2(OffPolicyAlgorithm):
             return
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.policy.model_optimizer, self.policy.pi_optimizer])
-        stats: dict[str, list[th.Tensor]] = defaultdict(list)
         progress = None
         if burst:
             progress = BurstProgress(gradient_steps, self.logger, self.num_timesteps, self._n_updates, self.verbose,
                                      progress_bar=getattr(self, "_show_progress_bar", False))
+        sums = self._train_sums
         for done in range(1, gradient_steps + 1):
             for key, value in self._update(batch_size).items():
-                stats[key].append(value.detach())
+                value = value.detach().float()
+                sums[key] = sums[key].add_(value) if key in sums else value.clone()
+            self._train_count += 1
             if progress is not None:
-                progress.update(done, stats)
+                progress.update(done, sums, self._train_count)
         if progress is not None:
             progress.close()
         self.policy.set_training_mode(False)
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for key, values in stats.items():
-            self.logger.record(f"train/{key}", th.stack(values).float().mean().item())
+
+    def _record_train_stats(self) -> None:
+        """Record the ``train/*`` means over the updates since the last dump. Kept as device tensors until
+        then, so an update never waits for the device to report a number."""
+        for key, total in self._train_sums.items():
+            self.logger.record(f"train/{key}", (total / self._train_count).item())
+        self._train_sums, self._train_count = {}, 0
 
     def _update(self, batch_size: int) -> dict[str, th.Tensor]:
         """One world-model step, one constrained policy step and the target update."""
@@ -640,6 +670,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if self._pi_collected_log:
             self.logger.record("rollout/pi_collected_share", safe_mean(self._pi_collected_log))
             self._pi_collected_log = []
+        if self._train_count:
+            self._record_train_stats()
         super().dump_logs()
 
     def learn(
@@ -675,6 +707,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_pi_collected_log",
             "_announced_wait",
             "_show_progress_bar",
+            "_train_sums",
+            "_train_count",
+            "_compiled",
             "_world_model_loss",
             "_policy_loss",
         ]

@@ -10,12 +10,20 @@ time. ``rm -rf /tmp/torchinductor_$USER`` clears them.
 from __future__ import annotations
 
 import functools
+import os
+import shutil
 import warnings
 from typing import Any, Callable, TypeVar
 
 import torch as th
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def cxx_compiler_available() -> bool:
+    """Whether Inductor finds a C++ compiler (``$CXX``, ``g++``, ``clang++`` or ``c++``), which it needs on CPU."""
+    candidates = [os.environ.get("CXX"), "g++", "clang++", "c++"]
+    return any(shutil.which(name) for name in candidates if name)
 
 
 def compile_options(device: th.device | str | None) -> dict[str, Any]:

@@ -69,7 +69,9 @@ class TDMPCPolicy(BasePolicy):
     :param scale_tau: Polyak rate of the running Q scale S_q
     :param optimizer_kwargs: extra keyword arguments of the world model's Adam
     :param compile: ``torch.compile`` the MPPI plan and the losses (falls back to eager if compilation
-        fails); the first calls then take a while, see :mod:`sb3_tdmpc_pc2.compile`
+        fails; the first calls then take a minute or two, see :mod:`sb3_tdmpc_pc2.compile`): ``True``,
+        ``False``, or ``"auto"`` (default): compiled from a ``learn`` call on CPU that plans at least
+        ``AUTO_COMPILE_MIN_STEPS`` steps, eager otherwise
     """
 
     #: Seed of the planner's random draws in a deterministic call (see the class docstring).
@@ -97,7 +99,7 @@ class TDMPCPolicy(BasePolicy):
         log_prob_convention: str = "reference",
         scale_tau: float = 0.01,
         optimizer_kwargs: dict[str, Any] | None = None,
-        compile: bool = False,
+        compile: bool | str = "auto",
     ) -> None:
         super().__init__(observation_space, action_space, optimizer_kwargs=optimizer_kwargs, squash_output=True)
         assert isinstance(observation_space, spaces.Box) and isinstance(action_space, spaces.Box)
@@ -116,6 +118,8 @@ class TDMPCPolicy(BasePolicy):
         self.use_planner = use_planner
         self.log_prob_convention = log_prob_convention
         self.scale_tau = scale_tau
+        if compile not in (True, False, "auto"):
+            raise ValueError(f"compile must be True, False or 'auto', got {compile!r}.")
         self.compile = compile
         self._plan_fn: Callable[..., PlanResult] | None = None  # built at the first plan, on the final device
         self._build(lr_schedule)
@@ -210,7 +214,7 @@ class TDMPCPolicy(BasePolicy):
             keep = 1.0 - th.as_tensor(episode_start, dtype=z.dtype, device=z.device).reshape(n_envs, 1, 1)
             warm_start = warm_start.to(z) * keep
         if self._plan_fn is None:
-            self._plan_fn = maybe_compile(plan, self.compile, self.device)
+            self.use_compiled(self.compile is True)
         if deterministic:
             with self._fixed_rng():
                 result = self._plan_fn(self.world_model, z, warm_start, self.planner)
@@ -218,6 +222,10 @@ class TDMPCPolicy(BasePolicy):
         result = self._plan_fn(self.world_model, z, warm_start, self.planner)
         action = (result.action + result.std * th.randn_like(result.action)).clamp_(-1.0, 1.0)
         return Act(action, result.action, result.std, result.mean)
+
+    def use_compiled(self, enabled: bool) -> None:
+        """Plan with the compiled MPPI step (``torch.compile``, eager fallback) or the eager one."""
+        self._plan_fn = maybe_compile(plan, enabled, self.device)
 
     @contextlib.contextmanager
     def _fixed_rng(self) -> Iterator[None]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import torch as th
@@ -61,8 +61,9 @@ class BurstProgress:
         if verbose >= 1:
             print(f"Pretraining burst: {total} updates on the seed data before collection continues.")
 
-    def update(self, done: int, stats: Mapping[str, Sequence[th.Tensor]]) -> None:
-        """Called after each update; ``done`` updates so far, ``stats`` their ``train/*`` values."""
+    def update(self, done: int, sums: Mapping[str, th.Tensor], count: int) -> None:
+        """Called after each update; ``done`` updates of the burst so far, ``sums`` the ``train/*`` values
+        summed over the ``count`` updates since the last dump."""
         if self.bar is not None:
             self.bar.update(1)
         now = time.perf_counter()
@@ -70,8 +71,8 @@ class BurstProgress:
             return
         self.reported, elapsed = now, now - self.started
         rate = done / max(elapsed, 1e-9)
-        for key, values in stats.items():
-            self.logger.record(f"train/{key}", th.stack(list(values)).float().mean().item())
+        for key, total in sums.items():
+            self.logger.record(f"train/{key}", (total / count).item())
         self.logger.record("train/n_updates", self.n_updates + done, exclude="tensorboard")
         self.logger.record("train/burst_updates", done)
         self.logger.record("train/burst_updates_per_s", rate)

@@ -221,3 +221,34 @@ def test_evaluation_does_not_disturb_the_rollout_warm_start(tiny_kwargs):
 
 def test_sac_still_works_side_by_side():
     SAC("MlpPolicy", "Pendulum-v1", learning_starts=10).learn(30)
+
+
+def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
+    from sb3_tdmpc_pc2 import algorithm as algorithm_module
+    from sb3_tdmpc_pc2 import policy as policy_module
+
+    compiled = []
+
+    def fake_compile(fn, enabled, device=None):
+        compiled.append((fn.__name__, enabled))
+        return fn
+
+    monkeypatch.setattr(algorithm_module, "maybe_compile", fake_compile)
+    monkeypatch.setattr(policy_module, "maybe_compile", fake_compile)
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo", learning_starts=100)
+    assert model.policy.compile == "auto" and not model._compiled  # eager until a long enough learn
+    model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS - 1)
+    assert not model._compiled
+    monkeypatch.setattr(algorithm_module, "cxx_compiler_available", lambda: False)
+    model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS)
+    assert not model._compiled  # no C++ compiler for Inductor: stays eager
+    monkeypatch.setattr(algorithm_module, "cxx_compiler_available", lambda: True)
+    compiled.clear()
+    model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS)
+    assert model._compiled
+    assert {name for name, enabled in compiled if enabled} == {"world_model_loss", "policy_loss", "plan"}
+    forced = TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile=False))
+    forced._setup_learn(10 * algorithm_module.AUTO_COMPILE_MIN_STEPS)
+    assert not forced._compiled
+    with pytest.raises(ValueError, match="compile must be True, False or 'auto'"):
+        TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile="yes"))
