@@ -21,7 +21,9 @@ import os
 import platform
 import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -34,7 +36,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_tdmpc_pc2.algorithm import TDMPCPC2
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer
-from sb3_tdmpc_pc2.flops import NetworkShapes, plan_flops, update_flops
+from sb3_tdmpc_pc2.flops import Matmul, NetworkShapes, plan_flops, plan_matmuls, update_flops, update_matmuls
 
 MARK_START, MARK_END = "<!-- benchmark:start -->", "<!-- benchmark:end -->"
 SECTION_TITLE = "## Planner and update (python -m sb3_tdmpc_pc2.benchmark)"
@@ -106,6 +108,41 @@ class MatmulProbe:
         return statistics.median(self() for _ in range(repeats))
 
 
+class LayerShapeProbe:
+    """The time of the canonical products themselves: each :class:`~sb3_tdmpc_pc2.flops.Matmul` of a
+    plan or an update run alone, on random operands of its own shape, ``count`` times.
+
+    The square probe overstates what the small layers can reach (a (512, 133) @ (133, 384) product runs
+    well below the peak); this is the tighter limit of the same FLOPs on the layers' own shapes.
+    """
+
+    def __init__(self, device: th.device, products: Sequence[Matmul]) -> None:
+        self.device = device
+        gen = th.Generator(device="cpu").manual_seed(0)
+        merged: dict[tuple[int, int, int], int] = {}
+        for mm in products:
+            merged[(mm.m, mm.k, mm.n)] = merged.get((mm.m, mm.k, mm.n), 0) + mm.count
+        self.products = [
+            (th.randn(m, k, generator=gen).to(device), th.randn(k, n, generator=gen).to(device), count)
+            for (m, k, n), count in merged.items()
+        ]
+
+    def __call__(self) -> float:
+        """Seconds of one pass over every product."""
+        _sync(self.device)
+        start = time.perf_counter()
+        for a, b, count in self.products:
+            for _ in range(count):
+                a @ b
+        _sync(self.device)
+        return time.perf_counter() - start
+
+    def measure(self, repeats: int, warmup: int = 1) -> float:
+        for _ in range(warmup):
+            self()
+        return statistics.median(self() for _ in range(repeats))
+
+
 class Timing(NamedTuple):
     """Seconds of the timed runs of one figure and the probe throughput beside them."""
 
@@ -136,11 +173,18 @@ def time_with_probe(fn: Callable[[], Any], probe: MatmulProbe, repeats: int, war
     return Timing(statistics.median(times), min(times), statistics.median(gflops), share)
 
 
-def _build(obs_dim: int, action_dim: int, model_size: int, device: th.device, batch_size: int) -> TDMPCPC2:
+def _build(
+    obs_dim: int, action_dim: int, model_size: int | None, device: th.device, batch_size: int | None,
+    compile: bool = False, buffer_size: int = 4096, **kwargs: Any,
+) -> TDMPCPC2:
+    """A model on :class:`SyntheticEnv`; ``model_size``/``batch_size`` ``None``: left to ``kwargs`` (a preset)."""
     env = SyntheticEnv(obs_dim, action_dim)
+    policy_kwargs = {**kwargs.pop("policy_kwargs", {}), "compile": compile}
+    sizes = {"model_size": model_size, "batch_size": batch_size}
+    kwargs.update({key: value for key, value in sizes.items() if value is not None})
     return TDMPCPC2(
-        env, model_size=model_size, buffer_size=4096, learning_starts=0, discount=0.99, batch_size=batch_size,
-        device=device, seed=0,
+        env, buffer_size=buffer_size, learning_starts=0, discount=0.99, device=device, seed=0,
+        policy_kwargs=policy_kwargs, **kwargs,
     )
 
 
@@ -173,14 +217,18 @@ def _figures(name: str, timing: Timing, flops: int) -> dict[str, float]:
 
 
 def bench_config(
-    model_size: int, obs_dim: int, action_dim: int, n_envs_list: Sequence[int], device: th.device,
-    probe: MatmulProbe, repeats: int, warmup: int, batch_size: int,
+    model_size: int | None, obs_dim: int, action_dim: int, n_envs_list: Sequence[int], device: th.device,
+    probe: MatmulProbe, repeats: int, warmup: int, batch_size: int | None, compile: bool = False, **kwargs: Any,
 ) -> dict[str, float]:
-    """Plan and update latency of one (size, dims) configuration, with FLOPs and ratios."""
-    model = _build(obs_dim, action_dim, model_size, device, batch_size)
+    """Plan and update latency of one (size, dims) configuration, with FLOPs and both ratios.
+
+    With ``compile`` the first call of each figure (which compiles) is timed on its own
+    (``*_first_call_s``) and left out of the figure.
+    """
+    model = _build(obs_dim, action_dim, model_size, device, batch_size, compile=compile, **kwargs)
     policy, config = model.policy, model.planner_config
     shapes = NetworkShapes.from_world_model(policy.world_model)
-    out: dict[str, float] = {"iterations": config.iterations, "num_q": shapes.num_q}
+    out: dict[str, float] = {"iterations": config.iterations, "num_q": shapes.num_q, "compiled": float(compile)}
     policy.set_training_mode(False)
     for n_envs in n_envs_list:
         obs = th.randn(n_envs, obs_dim, device=device)
@@ -189,16 +237,33 @@ def bench_config(
         def act() -> None:
             state["warm"] = policy.act(obs, state["warm"], deterministic=True).warm_start
 
+        out[f"plan_first_call_s_n{n_envs}"] = _time_once(act, device)
         timing = time_with_probe(act, probe, repeats, warmup)
         flops = plan_flops(shapes, config, n_envs)
         out.update({f"{name}_n{n_envs}": value for name, value in _figures("plan", timing, flops).items()})
         out[f"plan_ms_per_action_n{n_envs}"] = 1e3 * timing.median_s / n_envs
+        layer_limit = LayerShapeProbe(device, plan_matmuls(shapes, config, n_envs)).measure(max(3, repeats // 2))
+        out[f"plan_layer_limit_ms_n{n_envs}"] = 1e3 * layer_limit
+        out[f"plan_layer_ratio_n{n_envs}"] = timing.median_s / layer_limit
+    batch_size = model.batch_size
     _fill(model.replay_buffer, max(2 * batch_size, 600))
     policy.set_training_mode(True)
+    out["update_first_call_s"] = _time_once(lambda: model._update(batch_size), device)
     timing = time_with_probe(lambda: model._update(batch_size), probe, repeats, warmup)
     out.update(_figures("update", timing, update_flops(shapes, batch_size, config.horizon)))
+    layer_limit = LayerShapeProbe(device, update_matmuls(shapes, batch_size, config.horizon)).measure(max(3, repeats // 2))
+    out["update_layer_limit_ms"] = 1e3 * layer_limit
+    out["update_layer_ratio"] = timing.median_s / layer_limit
     out["plan_gflop"] = out.get("plan_gflop_n1", float("nan"))
     return out
+
+
+def _time_once(fn: Callable[[], Any], device: th.device) -> float:
+    _sync(device)
+    start = time.perf_counter()
+    fn()
+    _sync(device)
+    return time.perf_counter() - start
 
 
 class _StepClock(BaseCallback):
@@ -215,18 +280,80 @@ class _StepClock(BaseCallback):
         return True
 
 
-def bench_learn(model_size: int, steps: int, device: th.device, seed_steps: int = 100, warmup: int = 3) -> float:
+def bench_learn(
+    model_size: int | None, steps: int, device: th.device, seed_steps: int = 100, warmup: int = 3,
+    compile: bool = False, **kwargs: Any,
+) -> float:
     """Env steps/s of ``learn`` on ``cartpole-swingup`` while planning and updating (UTD 1).
 
     The clock starts ``warmup`` steps after the seed phase (whose first update runs the pretraining
-    burst), and measures ``steps`` steps of planning, env step and one update each.
+    burst, and which compiles with ``compile``), and measures ``steps`` steps of planning, env step
+    and one update each. ``kwargs`` are further ``TDMPCPC2`` keywords (e.g. a preset).
     """
-    model = TDMPCPC2(LEARN_ENV, model_size=model_size, learning_starts=seed_steps, pretrain_steps=2,
-                     buffer_size=seed_steps + warmup + steps + 10, device=device, seed=0)
+    policy_kwargs = {**kwargs.pop("policy_kwargs", {}), "compile": compile}
+    if model_size is not None:
+        kwargs["model_size"] = model_size
+    model = TDMPCPC2(LEARN_ENV, learning_starts=seed_steps, pretrain_steps=2, buffer_size=seed_steps + warmup + steps + 10,
+                     device=device, seed=0, policy_kwargs=policy_kwargs, **kwargs)
     clock = _StepClock(seed_steps + 1 + warmup, device)
     model.learn(seed_steps + 1 + warmup + steps, callback=clock)
     (n0, t0), (n1, t1) = clock.marks[0], clock.marks[-1]
     return (n1 - n0) / (t1 - t0)
+
+
+def compile_seconds(model_size: int, obs_dim: int, action_dim: int, cache_dir: str, threads: int) -> dict[str, float]:
+    """Seconds of the first (compiling) plan and update of a fresh process whose Inductor caches live
+    in ``cache_dir``: a cold cache when the folder is new, a warm one when a process filled it before."""
+    env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache_dir}
+    command = [sys.executable, "-m", "sb3_tdmpc_pc2.benchmark", "--compile-time-child",
+               f"{model_size}:{obs_dim}x{action_dim}", "--threads", str(threads)]
+    result = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _compile_time_child(spec: str) -> dict[str, float]:
+    size, dims = spec.split(":")
+    obs_dim, action_dim = _dims(dims)
+    device = th.device("cpu")
+    model = _build(obs_dim, action_dim, int(size), device, 256, compile=True)
+    obs, warm = th.randn(1, obs_dim), th.zeros(1, model.horizon, action_dim)
+    plan_s = _time_once(lambda: model.policy.act(obs, warm, deterministic=True), device)
+    _fill(model.replay_buffer, 600)
+    model.policy.set_training_mode(True)
+    update_s = _time_once(lambda: model._update(256), device)
+    return {"plan_s": plan_s, "update_s": update_s}
+
+
+def learn_peak_rss_mb(model_size: int, obs_dim: int, action_dim: int, buffer_steps: int, threads: int) -> dict[str, float]:
+    """Peak RSS of a fresh process that runs ``learn`` (planning and updates) with a full replay buffer
+    of ``buffer_steps`` synthetic transitions."""
+    command = [sys.executable, "-m", "sb3_tdmpc_pc2.benchmark", "--memory-child",
+               f"{model_size}:{obs_dim}x{action_dim}:{buffer_steps}", "--threads", str(threads)]
+    result = subprocess.run(command, capture_output=True, text=True, check=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _memory_child(spec: str) -> dict[str, float]:
+    size, dims, steps = spec.split(":")
+    obs_dim, action_dim = _dims(dims)
+    model = _build(obs_dim, action_dim, int(size), th.device("cpu"), 256, buffer_size=int(steps))
+    buffer, rng = model.replay_buffer, np.random.default_rng(0)
+    for start in range(0, buffer.buffer_size, 65536):  # every page written, in chunks
+        rows = slice(start, min(start + 65536, buffer.buffer_size))
+        n = rows.stop - rows.start
+        buffer.observations[rows] = rng.standard_normal((n, 1, obs_dim), dtype=np.float32)
+        for array in (buffer.actions, buffer.plan_mean):
+            array[rows] = rng.uniform(-1, 1, (n, 1, action_dim)).astype(np.float32)
+        buffer.plan_std[rows] = 0.5
+        buffer.rewards[rows] = rng.standard_normal((n, 1), dtype=np.float32)
+    buffer.dones[999::1000] = True
+    buffer.timeouts[999::1000] = True
+    for row in range(999, buffer.buffer_size, 1000):
+        buffer.final_observations[(row, 0)] = buffer.observations[row, 0]
+    buffer.full, buffer.pos = True, 0
+    model.learning_starts, model.pretrain_steps = 0, 2
+    model.learn(10)
+    return {"peak_rss_mb": peak_rss_mb(), "buffer_gb": buffer.nbytes / 1e9, "buffer_bytes_per_step": buffer.nbytes / buffer.buffer_size}
 
 
 def buffer_bytes_per_step(obs_dim: int, action_dim: int, steps: int = 10_000) -> float:
@@ -269,13 +396,29 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     parser.add_argument("--learn-steps", type=int, default=30, help="timed learn steps after the seed phase")
-    parser.add_argument("--skip-learn", action="store_true", help="skip the learn steps/s figure")
+    parser.add_argument("--skip-learn", action="store_true", help="skip the learn steps/s figures")
+    parser.add_argument("--compile", choices=["off", "on", "both"], default=None,
+                        help="measure eager, compiled (policy_kwargs compile=True) or both (default; off with --quick)")
+    parser.add_argument("--compile-time", nargs="*", default=None, metavar="SIZE:OBSxACT",
+                        help="cold- and warm-cache compile time of these configs in fresh processes "
+                             "(default: 1:151x61 5:151x61; give none to skip)")
+    parser.add_argument("--memory", default=None, metavar="SIZE:OBSxACT:STEPS",
+                        help="peak RSS of a learn with a full buffer of STEPS synthetic steps (default "
+                             "5:151x61:1000000, none with --quick; '' to skip)")
+    parser.add_argument("--compile-time-child", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", help="1 repeat, no warm-up (smoke test; figures are rough)")
     parser.add_argument("--machine", default=None, help="machine description for the markdown")
     parser.add_argument("--markdown", default=None, metavar="PATH", help="rewrite the benchmark section of PATH")
     args = parser.parse_args(argv)
     if args.quick:
         args.repeats, args.warmup, args.learn_steps = 1, 0, min(args.learn_steps, 3)
+    if args.compile_time is None:
+        args.compile_time = [] if args.quick else ["1:151x61", "5:151x61"]
+    if args.compile is None:
+        args.compile = "off" if args.quick else "both"
+    if args.memory is None:
+        args.memory = "" if args.quick else "5:151x61:1000000"
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
     return args
@@ -293,25 +436,58 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     print(f"device {device} ({machine_description(device)}), torch {th.__version__}, {th.get_num_threads()} threads")
     print(f"load average {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}")
     print(f"dense fp32 matmul throughput: {peak:.1f} GFLOP/s (shapes {PROBE_SHAPES})")
+    modes = {"off": [False], "on": [True], "both": [False, True]}[args.compile]
     configs: dict[str, dict[str, float]] = {}
     for size in args.sizes:
         for obs_dim, action_dim in args.dims:
-            key = f"{size}M_{obs_dim}x{action_dim}"
-            figures = bench_config(size, obs_dim, action_dim, args.n_envs, device, probe, args.repeats,
-                                   args.warmup, args.batch_size)
-            configs[key] = figures
-            plans = "  ".join(
-                f"plan n{n}: {figures[f'plan_ms_n{n}']:.1f} ms ({figures[f'plan_ms_per_action_n{n}']:.1f} ms/action, "
-                f"{figures[f'plan_ratio_n{n}']:.2f}x, best {figures[f'plan_ratio_best_n{n}']:.2f}x)"
-                for n in args.n_envs
+            for compiled in modes:
+                key = f"{size}M_{obs_dim}x{action_dim}" + ("_compiled" if compiled else "")
+                figures = bench_config(size, obs_dim, action_dim, args.n_envs, device, probe, args.repeats,
+                                       args.warmup, args.batch_size, compile=compiled)
+                configs[key] = figures
+                plans = "  ".join(
+                    f"plan n{n}: {figures[f'plan_ms_n{n}']:.1f} ms ({figures[f'plan_ratio_n{n}']:.2f}x, "
+                    f"layers {figures[f'plan_layer_ratio_n{n}']:.2f}x)"
+                    for n in args.n_envs
+                )
+                print(f"{key:>21}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x, "
+                      f"layers {figures['update_layer_ratio']:.2f}x; CPU share {figures['update_cpu_share']:.2f})")
+    learn: dict[str, dict[str, float]] = {}
+    if not args.skip_learn:  # the CPU demo preset's plan and update too, for its learn figure
+        for compiled in modes:
+            configs["cpu-demo_5x1" + ("_compiled" if compiled else "")] = bench_config(
+                None, 5, 1, [1], device, probe, args.repeats, args.warmup, None, compile=compiled, preset="cpu-demo"
             )
-            print(f"{key:>12}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x, "
-                  f"best {figures['update_ratio_best']:.2f}x; CPU share {figures['update_cpu_share']:.2f})")
-    learn: dict[str, float] = {}
-    if not args.skip_learn:
-        for size in args.sizes:
-            learn[f"{size}M_{LEARN_ENV}"] = rate = bench_learn(size, args.learn_steps, device)
-            print(f"learn {size}M {LEARN_ENV}: {rate:.2f} env steps/s")
+        runs: list[tuple[str, int | None, dict[str, Any]]] = [(f"{size}M", size, {}) for size in args.sizes]
+        runs.append(("cpu-demo", None, {"preset": "cpu-demo"}))
+        for name, size, kwargs in runs:
+            for compiled in modes:
+                key = f"{name}_{LEARN_ENV}" + ("_compiled" if compiled else "")
+                rate = bench_learn(size, args.learn_steps, device, compile=compiled, **kwargs)
+                entry: dict[str, float] = {"steps_per_s": rate}
+                reference = configs.get(f"{name}_5x1" + ("_compiled" if compiled else ""))
+                if reference is not None:  # the same run's plan + update of the cartpole dims
+                    bound = 1e3 / (reference["plan_ms_n1"] + reference["update_ms"])
+                    entry.update(plan_update_bound=bound, fraction_of_bound=rate / bound)
+                learn[key] = entry
+                extra = f" ({entry['fraction_of_bound']:.2f} of 1/(plan + update))" if "fraction_of_bound" in entry else ""
+                print(f"learn {key}: {rate:.2f} env steps/s{extra}")
+    compile_times: dict[str, dict[str, float]] = {}
+    for spec in args.compile_time:
+        size, dims = spec.split(":")
+        with tempfile.TemporaryDirectory(prefix="inductor-cache-") as cache:
+            cold = compile_seconds(int(size), *_dims(dims), cache, th.get_num_threads())
+            warm = compile_seconds(int(size), *_dims(dims), cache, th.get_num_threads())
+        compile_times[f"{size}M_{dims}"] = {"cold_plan_s": cold["plan_s"], "cold_update_s": cold["update_s"],
+                                            "warm_plan_s": warm["plan_s"], "warm_update_s": warm["update_s"]}
+        print(f"compile {size}M {dims}: cold plan {cold['plan_s']:.1f} s, update {cold['update_s']:.1f} s; "
+              f"warm plan {warm['plan_s']:.1f} s, update {warm['update_s']:.1f} s")
+    memory: dict[str, float] = {}
+    if args.memory:
+        size, dims, steps = args.memory.split(":")
+        memory = {"config": args.memory, **learn_peak_rss_mb(int(size), *_dims(dims), int(steps), th.get_num_threads())}
+        print(f"learn with a full {steps}-step {dims} buffer at {size}M: peak RSS {memory['peak_rss_mb']:.0f} MB "
+              f"(buffer {memory['buffer_gb']:.3f} GB)")
     buffers = {f"{o}x{a}": buffer_bytes_per_step(o, a) for o, a in args.dims}
     for dims, nbytes in buffers.items():
         within = "within" if nbytes * 1e6 <= BUFFER_LIMIT_BYTES else "OVER"
@@ -326,18 +502,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "matmul_gflops": peak,
         "matmul_gflops_run_median": statistics.median(probe.samples),
         "configs": configs,
-        "learn_steps_per_s": learn,
+        "learn": learn,
+        "compile_seconds": compile_times,
+        "learn_memory": memory,
         "peak_rss_mb": peak_rss_mb(),
         "buffer_bytes_per_step": buffers,
         "buffer_gb_1m_steps": {k: v * 1e6 / 1e9 for k, v in buffers.items()},
         "buffer_1m_within_1p4gb": {k: v * 1e6 <= BUFFER_LIMIT_BYTES for k, v in buffers.items()},
         "load_average": [round(x, 2) for x in (*load_before, *load_after)],
     }
-    headline = configs.get("5M_151x61") or next(iter(configs.values()), None)
-    if headline is not None and "plan_ms_n1" in headline:
-        results.update(plan_ms=headline["plan_ms_n1"], plan_ratio=headline["plan_ratio_n1"])
-    if headline is not None:
-        results.update(update_ms=headline["update_ms"], update_ratio=headline["update_ratio"])
+    for suffix in ("", "_compiled"):
+        headline = configs.get("5M_151x61" + suffix) or next(
+            (c for k, c in configs.items() if k.endswith("_compiled") == bool(suffix)), None
+        )
+        if headline is not None:
+            results.update({f"plan_ms{suffix}": headline["plan_ms_n1"], f"plan_ratio{suffix}": headline["plan_ratio_n1"],
+                            f"update_ms{suffix}": headline["update_ms"], f"update_ratio{suffix}": headline["update_ratio"]})
     if device.type == "cuda":
         results["peak_gpu_mb"] = th.cuda.max_memory_allocated(device) / 2**20
     print(f"peak RSS {results['peak_rss_mb']:.0f} MB; load average after {load_after[0]:.2f}")
@@ -349,16 +529,19 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
     configs = results["configs"].values()
     n_envs = sorted({int(k.rsplit("_n", 1)[1]) for c in configs for k in c if k.startswith("plan_ms_n")})
     head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs],
-            *[f"plan n={n} ratio (best run)" for n in n_envs],
-            "update ms", "update ratio (best run)", "plan GFLOP (n=1)", "update GFLOP",
+            *[f"plan n={n} ratio (best run; layer shapes)" for n in n_envs],
+            "update ms", "update ratio (best run; layer shapes)", "plan GFLOP (n=1)", "update GFLOP",
             f"CPU share (plan {', '.join(f'n={n}' for n in n_envs)}; update)"]
     rows = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
     for key, c in results["configs"].items():
         cells = [f"`{key}`"]
-        cells += [f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" for n in n_envs]
-        cells += [f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×)" for n in n_envs]
-        cells += [f"{c['update_ms']:.0f}", f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×)"]
-        shares = ", ".join(f"{c[f'plan_cpu_share_n{n}']:.2f}" for n in n_envs)
+        cells += [f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" if f"plan_ms_n{n}" in c else "–"
+                  for n in n_envs]
+        cells += [f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×; {c[f'plan_layer_ratio_n{n}']:.2f}×)"
+                  if f"plan_ms_n{n}" in c else "–" for n in n_envs]
+        cells += [f"{c['update_ms']:.0f}",
+                  f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×; {c['update_layer_ratio']:.2f}×)"]
+        shares = ", ".join(f"{c[f'plan_cpu_share_n{n}']:.2f}" if f"plan_ms_n{n}" in c else "–" for n in n_envs)
         cells += [f"{c['plan_gflop']:.1f}", f"{c['update_gflop']:.1f}", f"{shares}; {c['update_cpu_share']:.2f}"]
         rows.append("| " + " | ".join(cells) + " |")
     load = results["load_average"]
@@ -370,9 +553,23 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
         f"{results['matmul_gflops']:.0f} GFLOP/s at the start (median of all probes "
         f"{results['matmul_gflops_run_median']:.0f} GFLOP/s).", "", *rows, "",
     ]
-    for key, rate in results["learn_steps_per_s"].items():
-        lines.append(f"- `learn` on {key}: {rate:.2f} env steps/s (planning + one update per step, "
-                     "after the seed phase)")
+    if results["learn"]:
+        lines += ["| `learn` (cartpole-swingup) | env steps/s | 1 / (plan + update), same run | fraction |",
+                  "|---|---:|---:|---:|"]
+        for key, entry in results["learn"].items():
+            bound, fraction = entry.get("plan_update_bound"), entry.get("fraction_of_bound")
+            bound_text = "" if bound is None else f"{bound:.2f}"
+            fraction_text = "" if fraction is None else f"{fraction:.2f}"
+            lines.append(f"| `{key}` | {entry['steps_per_s']:.2f} | {bound_text} | {fraction_text} |")
+        lines.append("")
+    for key, t in results["compile_seconds"].items():
+        lines.append(f"- compile time `{key}` (first plan; first update): cold cache {t['cold_plan_s']:.0f} s; "
+                     f"{t['cold_update_s']:.0f} s, warm cache {t['warm_plan_s']:.0f} s; {t['warm_update_s']:.0f} s")
+    memory = results.get("learn_memory") or {}
+    if memory:
+        lines.append(f"- peak RSS of `learn` with a full buffer (`{memory['config']}`: size, dims, steps): "
+                     f"{memory['peak_rss_mb']:.0f} MB, of which the buffer {memory['buffer_gb']:.3f} GB "
+                     f"({memory['buffer_bytes_per_step']:.0f} bytes per step)")
     for dims, nbytes in results["buffer_bytes_per_step"].items():
         within = "within" if nbytes * 1e6 <= BUFFER_LIMIT_BYTES else "over"
         lines.append(f"- replay buffer {dims}: {nbytes:.0f} bytes per stored step, {nbytes * 1e6 / 1e9:.3f} GB per 1M "
@@ -409,6 +606,11 @@ def _json_safe(value: Any) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
+    if args.compile_time_child or args.memory_child:  # a measurement in a fresh process
+        th.set_num_threads(args.threads or 1)
+        child = _compile_time_child(args.compile_time_child) if args.compile_time_child else _memory_child(args.memory_child)
+        print(json.dumps(child))
+        return child
     results = run(args)
     command = "python -m sb3_tdmpc_pc2.benchmark " + " ".join(sys.argv[1:] if argv is None else argv)
     results["command"] = command.strip()

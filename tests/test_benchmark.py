@@ -101,3 +101,25 @@ def test_learn_steps_per_second(tiny_preset):
 def test_h1hand_buffer_fits_the_papers_figure():
     nbytes = benchmark.buffer_bytes_per_step(151, 61)
     assert nbytes == 4 * (151 + 3 * 61 + 1) + 2 and nbytes * 1e6 <= benchmark.BUFFER_LIMIT_BYTES
+
+
+def test_learn_figures_set_against_the_same_runs_plan_and_update(tiny_preset, tmp_path):
+    md = tmp_path / "BENCHMARKS.md"
+    results = benchmark.main(["--quick", "--threads", "1", "--sizes", "1", "--dims", "5x1", "--n-envs", "1",
+                              "--batch-size", "8", "--markdown", str(md)])
+    learn = results["learn"]
+    assert set(learn) == {"1M_cartpole-swingup", "cpu-demo_cartpole-swingup"}
+    for key, entry in learn.items():
+        plan_update = results["configs"][key.replace("cartpole-swingup", "5x1")]
+        bound = 1e3 / (plan_update["plan_ms_n1"] + plan_update["update_ms"])
+        assert entry["plan_update_bound"] == pytest.approx(bound)
+        assert entry["fraction_of_bound"] == pytest.approx(entry["steps_per_s"] / bound)
+    for config in results["configs"].values():
+        assert config["plan_layer_ratio_n1"] > 0 and config["update_layer_ratio"] > 0
+    assert "| `cpu-demo_cartpole-swingup` |" in md.read_text()
+
+
+def test_peak_rss_of_learn_with_a_full_buffer_in_a_fresh_process():
+    memory = benchmark.learn_peak_rss_mb(1, 6, 2, 3000, threads=1)
+    assert memory["buffer_bytes_per_step"] == 4 * (6 + 3 * 2 + 1) + 2
+    assert memory["peak_rss_mb"] > memory["buffer_gb"] * 1e3
