@@ -419,10 +419,17 @@ def report(
             ax.plot(data["timesteps"], point, label=algo)
             ax.fill_between(data["timesteps"], ci[0], ci[1], alpha=0.25)
         if reference is not None:
+            last = max(int(data["timesteps"][-1]) for data in results.values())
             for name, frame in load_reference(reference, env).items():
                 curve = frame.groupby("step")["reward"].agg(["mean", "min", "max"])
-                ax.plot(curve.index, curve["mean"], "--", label=f"{name} (published)")
-                ax.fill_between(curve.index, curve["min"], curve["max"], alpha=0.1)
+                curve = curve[curve.index <= last]  # the published curve over the steps run here
+                if len(curve) >= 5:
+                    ax.plot(curve.index, curve["mean"], "--", label=f"{name} (published)")
+                    ax.fill_between(curve.index, curve["min"], curve["max"], alpha=0.1)
+                else:  # a few published points: markers with the seeds' range, no line implied between them
+                    spread = [curve["mean"] - curve["min"], curve["max"] - curve["mean"]]
+                    ax.errorbar(curve.index, curve["mean"], yerr=spread, fmt="D", capsize=4,
+                                label=f"{name} (published, mean and range)")
         ax.set(title=f"{env}: {stat.upper() if stat == 'iqm' else 'mean'} return, 95% CI", xlabel="environment steps")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("episode return")
