@@ -470,7 +470,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--env", required=True, help="environment ID, e.g. cartpole-swingup")
     parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2", "sac", "ppo"],
-                        help="algorithms or variants: each NAME reads CONF_DIR/NAME.yml (a variant's names its algo:)")
+                        help="algorithms or variants: NAME reads CONF_DIR/NAME.yml, whose algo: key names a variant's algorithm")
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")
     parser.add_argument("--timesteps", type=int, required=True, help="environment steps per run")
     parser.add_argument("--eval-freq", type=int, default=None, help="steps between evaluations (default: timesteps / 10)")
