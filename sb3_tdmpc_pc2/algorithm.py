@@ -25,6 +25,7 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_vec_wrapper
 
+from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.compile import cxx_compiler_available, maybe_compile
 from sb3_tdmpc_pc2.losses import (
@@ -428,6 +429,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         progress_bar: bool = False,
     ):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        keep_freed_memory()  # the update's large temporaries reuse freed memory instead of fresh pages
         if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
             self._reset_rollout_state()  # the env was reset: start fresh episodes
         if self.policy.compile == "auto" and not self._compiled and self._compile_pays():

@@ -35,6 +35,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_tdmpc_pc2.algorithm import TDMPCPC2
+from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer
 from sb3_tdmpc_pc2.flops import Matmul, NetworkShapes, plan_flops, plan_matmuls, update_flops, update_matmuls
 
@@ -427,6 +428,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run every measurement; print the table as it goes; return all figures."""
     device = th.device(args.device)
+    keep_freed_memory()  # as learn() does
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     th.set_num_threads(args.threads or cores)
     th.manual_seed(0)
