@@ -52,14 +52,29 @@ def two_hot(x: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
 
 def two_hot_inv(logits: th.Tensor, bins: th.Tensor) -> th.Tensor:
     """Decode logits over ``bins`` to scalars: ``symexp(sum(softmax(logits) * bins))``, shape ``(..., 1)``."""
-    return symexp((F.softmax(logits, dim=-1) * bins).sum(-1, keepdim=True))
+    return symexp(F.softmax(logits, dim=-1) @ bins).unsqueeze(-1)
 
 
 def soft_cross_entropy(logits: th.Tensor, target: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
     """Cross-entropy between predicted logits and the two-hot encoding of scalar targets, shape ``(..., 1)``
-    (targets broadcast against the logits' leading dimensions)."""
-    target_probs = two_hot(target, num_bins, vmin, vmax)
-    return -(target_probs * F.log_softmax(logits, dim=-1)).sum(-1, keepdim=True)
+    (targets broadcast against the logits' leading dimensions).
+
+    ``-sum_i twohot_i log_softmax_i`` is computed as ``logsumexp(logits) - (1 - w) logits[k] - w logits[k+1]``
+    (the two-hot weights sum to 1), which reads the two bins instead of forming the dense target and the
+    whole log-softmax.
+    """
+    if target.shape[-1:] == (1,):
+        target = target.squeeze(-1)
+    bin_size = (vmax - vmin) / (num_bins - 1)
+    position = (th.clamp(symlog(target), vmin, vmax) - vmin) / bin_size
+    lower = th.floor(position).clamp(max=num_bins - 1)
+    upper_weight = (position - lower).unsqueeze(-1)
+    lower = lower.long().unsqueeze(-1)
+    shape = (*logits.shape[:-1], 1)
+    lower, upper_weight = lower.expand(shape), upper_weight.expand(shape)
+    # At the top bin the upper weight is exactly 0; clamping keeps the index in range.
+    picked = th.lerp(logits.gather(-1, lower), logits.gather(-1, (lower + 1).clamp(max=num_bins - 1)), upper_weight)
+    return th.logsumexp(logits, dim=-1, keepdim=True) - picked
 
 
 def simnorm(x: th.Tensor, group_size: int = 8) -> th.Tensor:

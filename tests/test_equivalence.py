@@ -255,3 +255,18 @@ def test_sparse_dropout_masks_the_same_entries_forward_and_backward_in_any_layou
     # Entry by entry independent: the dropped share of each row is binomial, no row all kept or all dropped.
     rows = dropped.reshape(-1, 700).float().mean(1)
     assert rows.min() > 0.0 and rows.max() < 0.2
+
+
+def test_soft_cross_entropy_equals_the_dense_two_hot_form_with_gradients():
+    from sb3_tdmpc_pc2.math import soft_cross_entropy, two_hot
+
+    th.manual_seed(9)
+    logits = th.randn(3, 4, 6, 101, requires_grad=True)  # (heads, H, B, bins): targets broadcast over heads
+    targets = th.cat([th.randn(4, 5, 1) * 30, th.tensor([1e6, -1e6, 0.0, 5.0]).reshape(4, 1, 1)], dim=1)  # past the edges
+    fast = soft_cross_entropy(logits, targets, 101, -10.0, 10.0)
+    upstream = th.randn_like(fast)
+    (grad_fast,) = th.autograd.grad(fast, logits, upstream)
+    dense = -(two_hot(targets, 101, -10.0, 10.0) * F.log_softmax(logits, dim=-1)).sum(-1, keepdim=True)
+    (grad_dense,) = th.autograd.grad(dense, logits, upstream)
+    th.testing.assert_close(fast, dense, **TOL)
+    th.testing.assert_close(grad_fast, grad_dense, **TOL)
