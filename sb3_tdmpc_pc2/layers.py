@@ -101,16 +101,23 @@ def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
     """Inverted dropout, as ``F.dropout`` (each entry zeroed with probability ``p``, the rest scaled by
     ``1 / (1 - p)``).
 
-    On CPU, outside ``torch.compile``, the dropped entries are drawn sparsely, one Geometric draw per
-    dropped entry (``F.dropout``'s per-entry Bernoulli draws dominate the Q ensemble's first layer
-    there); elsewhere from one uniform draw per entry, which Inductor fuses with the mask.
+    On CPU the dropped entries are drawn sparsely, one Geometric draw per dropped entry (``F.dropout``'s
+    per-entry Bernoulli draws dominate the Q ensemble's first layer there), also under ``torch.compile``;
+    on other devices from one uniform draw per entry.
     """
     if not training or p == 0.0:
         return x
-    if x.device.type == "cpu" and not th.compiler.is_compiling():
-        return _SparseDropout.apply(x, p)
+    if x.device.type == "cpu":
+        return _sparse_dropout(x, p)
     keep = th.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))
     return x * keep
+
+
+@th.compiler.disable
+def _sparse_dropout(x: th.Tensor, p: float) -> th.Tensor:
+    # Run eagerly also inside torch.compile (a graph break): the number of dropped entries is data-dependent,
+    # and compiled and eager code then make the same draws.
+    return _SparseDropout.apply(x, p)
 
 
 class Mish(nn.Module):
