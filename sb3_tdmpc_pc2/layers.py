@@ -229,18 +229,21 @@ class EnsembleMLP(nn.Module):
             p = p if members is None else p.index_select(dim, members)
             return p.detach() if detach_params else p
 
+        def normalize(h: th.Tensor, i: int) -> th.Tensor:
+            h = th.addcmul(param(self.ln_biases[i]), F.layer_norm(h, h.shape[-1:]), param(self.ln_weights[i]))
+            return mish(h)
+
         w0, b0 = param(self.weights[0], dim=1), param(self.biases[0])
         n = w0.shape[1]
         # (N, in) @ (in, n * out) -> (n, N, out)
         h = (x @ w0.reshape(x.shape[-1], -1)).reshape(x.shape[0], n, -1).transpose(0, 1) + b0
-        for i in range(len(self.weights)):
-            if i > 0:
-                h = th.baddbmm(param(self.biases[i]), h, param(self.weights[i]))
+        if self.dropout > 0 and self.training:  # outside the loop: torch.compile resumes after it
+            h = dropout(h, self.dropout)
+        h = normalize(h, 0)
+        for i in range(1, len(self.weights)):
+            h = th.baddbmm(param(self.biases[i]), h, param(self.weights[i]))
             if i < len(self.ln_weights):
-                if i == 0 and self.dropout > 0 and self.training:
-                    h = dropout(h, self.dropout)
-                h = th.addcmul(param(self.ln_biases[i]), F.layer_norm(h, h.shape[-1:]), param(self.ln_weights[i]))
-                h = mish(h)
+                h = normalize(h, i)
         return h.reshape(n, *lead, h.shape[-1])
 
     def extra_repr(self) -> str:
