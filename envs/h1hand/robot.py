@@ -2,9 +2,10 @@
 
 Every body, joint, actuator, tendon, site and sensor is taken from ``figures.json`` (see
 :mod:`envs.h1hand.extract_figures`) in the upstream order, so ``qpos`` has 76 entries and ``qvel`` 75.
-HumanoidBench's meshes cannot ship; each mesh collision geom is replaced by a primitive fitted to the
-mesh's listed half-extents (our own fitting rule, :func:`fit_primitive`), the feet by flat boxes.
-Robot geoms collide with the scene; within the robot only the two legs collide (a speed choice).
+The collision model is upstream's: the 90 collision geoms (mesh hulls replaced by fitted primitives, see
+:mod:`envs.h1hand.collision`) all have contype = conaffinity = 1, so any two of them collide unless they are on
+the same body, on a parent-child pair (MuJoCo's parent filter) or on one of the 4 excluded body pairs: 3722
+self-collision candidate pairs, and every scene geom. The hands use their own solref/solimp.
 """
 
 from __future__ import annotations
@@ -17,26 +18,14 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from envs.h1hand.collision import collision_primitive, is_hand
+
 FIGURES_PATH = Path(__file__).with_name("figures.json")
-
-# Collision filtering: robot geoms touch scene geoms (floor, props, free objects), which touch everything;
-# within the robot only the left leg touches the right leg (the feet and shins cannot pass through each
-# other). A pair collides when (contype1 & conaffinity2) or (contype2 & conaffinity1).
-ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
-SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3
-LEFT_LEG_BIT, RIGHT_LEG_BIT = 4, 8
-
-# Feet: a flat box per ankle link, in the ankle body's frame. Length and fore-aft offset follow the foot
-# mesh's extent; the sole sits at the height the keyframe posture puts on the ground (ankle 0.069 m up).
-FOOT_CENTER = (0.039, 0.0, -0.045)
-FOOT_HALF = (0.125, 0.04, 0.023)
 
 # Position of the tracking camera relative to the robot's centre of mass (it looks at the centre of mass).
 TRACK_CAMERA_OFFSET = (-1.2, -3.2, 1.8)
+COLLISION_GROUP = 0  # drawn: no visual meshes ship, the collision primitives are what a render shows
 
-# Bodies whose mesh is fitted with a box (trunk pieces); every other mesh becomes a capsule.
-_BOX_BODIES = ("pelvis", "torso_link")
-_LEG_PREFIXES = tuple(f"{side}_{part}" for side in ("left", "right") for part in ("hip_pitch", "knee", "ankle"))
 _PRIMITIVES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
     "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -50,41 +39,8 @@ _HAND_RGBA = (0.25, 0.26, 0.3, 1.0)
 
 @lru_cache(maxsize=1)
 def figures() -> dict[str, Any]:
-    """The robot's figures (parsed once)."""
+    """The suite's figures (parsed once)."""
     return json.loads(FIGURES_PATH.read_text())
-
-
-def _quat_to_mat(quat: Any) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
-    return mat.reshape(3, 3)
-
-
-def _mat_to_quat(mat: np.ndarray) -> np.ndarray:
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, mat.reshape(-1))
-    return quat
-
-
-def fit_primitive(geom: dict[str, Any]) -> tuple[str, list[float], list[float], list[float]]:
-    """Fit a primitive to one collision geom of the figures: ``(type, size, pos, quat)``.
-
-    Primitive geoms are kept as listed. A mesh becomes a box with the mesh's half-extents (trunk) or a
-    capsule along the mesh's longest half-extent, with the mean of the two shorter ones as radius.
-    """
-    kind, pos, quat = geom["type"], list(geom["pos"]), list(geom["quat"])
-    if kind != "mesh":
-        return kind, list(geom["size"]), pos, quat
-    half = np.asarray(geom["aabb_half_extent"], dtype=float)
-    if geom["body"] in _BOX_BODIES:
-        return "box", half.tolist(), pos, quat
-    long_axis = int(np.argmax(half))
-    radius = float(np.delete(half, long_axis).mean())
-    half_length = max(float(half[long_axis]) - radius, 1e-3)
-    # Rotate the geom frame so that its z axis (the capsule axis) is the mesh's longest axis.
-    rot = _quat_to_mat(quat)
-    perm = [(long_axis + 1) % 3, (long_axis + 2) % 3, long_axis]
-    return "capsule", [radius, half_length, 0.0], pos, _mat_to_quat(rot[:, perm]).tolist()
 
 
 def _add_body(parent: mujoco.MjsBody, info: dict[str, Any]) -> mujoco.MjsBody:
@@ -116,28 +72,26 @@ def _add_joint(body: mujoco.MjsBody, info: dict[str, Any]) -> None:
     )
 
 
-def _add_collision_geoms(bodies: dict[str, mujoco.MjsBody], geoms: list[dict[str, Any]], friction: list[float]) -> None:
-    for geom in geoms:
-        body = bodies[geom["body"]]
-        if geom["body"].endswith("ankle_link"):
-            kind, size, pos, quat = "box", list(FOOT_HALF), list(FOOT_CENTER), [1.0, 0.0, 0.0, 0.0]
-        else:
-            kind, size, pos, quat = fit_primitive(geom)
-        hand = geom["body"].startswith(("lh_", "rh_"))
-        contype, conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
-        if geom["body"].startswith(_LEG_PREFIXES):
-            left = geom["body"].startswith("left")
-            contype |= LEFT_LEG_BIT if left else RIGHT_LEG_BIT
-            conaffinity |= RIGHT_LEG_BIT if left else LEFT_LEG_BIT
-        body.add_geom(
-            type=_PRIMITIVES[kind],
-            size=size,
-            pos=pos,
-            quat=quat,
-            contype=contype,
-            conaffinity=conaffinity,
-            condim=3,
-            friction=friction,
+def _add_collision_geoms(bodies: dict[str, mujoco.MjsBody]) -> None:
+    fig = figures()
+    collision = fig["collision"]
+    hulls = {hull["body"]: hull for hull in collision["mesh_hulls"]}
+    for geom in fig["collision_geoms"]:
+        primitive = collision_primitive(geom, hulls, collision["foot_sole"])
+        hand = is_hand(geom["body"])
+        params = collision["groups"]["hand" if hand else "body"]
+        bodies[geom["body"]].add_geom(
+            type=_PRIMITIVES[primitive.type],
+            size=list(primitive.size),
+            pos=list(primitive.pos),
+            quat=list(primitive.quat),
+            contype=1,
+            conaffinity=1,
+            condim=params["condim"],
+            friction=params["friction"],
+            solref=params["solref"],
+            solimp=params["solimp"],
+            group=COLLISION_GROUP,
             rgba=_HAND_RGBA if hand else _ROBOT_RGBA,
         )
 
@@ -152,18 +106,15 @@ def add_robot(spec: mujoco.MjSpec) -> None:
         bodies[info["name"]] = _add_body(bodies[info["parent"]], info)
     for info in sorted(fig["joints"], key=lambda j: j["qpos_index"]):
         _add_joint(bodies[info["body"]], info)
-    _add_collision_geoms(bodies, fig["collision_geoms"], fig["geom_defaults"]["friction"])
+    _add_collision_geoms(bodies)
+    site_sizes = fig["collision"]["site_sizes"]
     for info in fig["sites"]:
-        site = bodies[info["body"]].add_site(name=info["name"], pos=info["pos"], size=[0.01, 0.01, 0.01])
-        if info["name"].endswith("_foot"):
-            # Touch sensors integrate contacts inside the site volume: cover the sole.
-            site.type = mujoco.mjtGeom.mjGEOM_BOX
-            site.pos = [FOOT_CENTER[0], 0.0, FOOT_CENTER[2] - FOOT_HALF[2]]
-            site.size = [FOOT_HALF[0], FOOT_HALF[1], 0.01]
+        radius = site_sizes.get(info["name"], _MIN_RADIUS)
+        site = bodies[info["body"]].add_site(name=info["name"], pos=info["pos"], size=[radius, radius, radius])
         site.group = 4
     for info in fig["tendons"]:
         tendon = spec.add_tendon(name=info["name"])
-        for joint, coef in zip(info["joints"], info["coefs"]):
+        for joint, coef in zip(info["joints"], info["coefs"], strict=True):
             tendon.wrap_joint(joint, coef)
     for info in fig["actuators"]:
         kp, kv = info["kp"], abs(info["kv"])

@@ -1,0 +1,106 @@
+"""The robot's collision model: primitives in place of HumanoidBench's mesh collision hulls.
+
+Upstream collides 28 of its 90 robot collision geoms as meshes (through their convex hulls). The meshes cannot
+ship, so each becomes one primitive fitted to the hull's bounding box as the figures give it (in the geom frame,
+which MuJoCo aligns with the mesh's principal axes, and in the body frame):
+
+- the feet: a box whose underside is the hull's flat sole (0.29 x 0.027 m at z = -0.07 in the ankle frame),
+  reaching up to the top of the hull, so standing, stepping and the foot-floor penetration are as upstream;
+- the pelvis: its hull box;
+- every other hull (thighs, shins, hip rolls, torso, arm links, finger and thumb tips): a capsule along the
+  longest axis of the geom-frame box, spanning the box's length, radius the mean of its two shorter
+  half-extents, or the smaller one where the cross-section is flat (the torso, 0.18 x 0.34 m), so that the
+  capsule does not stand out in front of and behind the hull.
+
+Measured against upstream's hulls (volume overlap, intersection over union), this rule gives 0.6-0.84 per link,
+where the plain boxes give 0.44-0.74 and overshoot the hull at every corner (so they touch neighbouring links
+that upstream's hulls do not: a box torso touches both shoulder-roll links at rest). On identical states the
+robot's contacting body pairs then match upstream's in most states (see the README's parity section).
+The 62 primitive collision geoms (hip-yaw cylinders, the hands' boxes, capsules, cylinders and spheres) are
+kept as upstream has them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+HAND_PREFIXES = ("lh_", "rh_")
+FOOT_BODIES = ("left_ankle_link", "right_ankle_link")
+BOX_HULL_BODIES = ("pelvis",)
+FLAT_RATIO = 0.6  # cross-sections flatter than this (shorter / longer half-extent) are fitted by the smaller
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """A collision primitive in its body's frame (MuJoCo type name, size, position, orientation)."""
+
+    type: str
+    size: tuple[float, float, float]
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+def _quat_to_mat(quat: Any) -> np.ndarray:
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
+    return mat.reshape(3, 3)
+
+
+def _mat_to_quat(mat: np.ndarray) -> tuple[float, float, float, float]:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(mat).reshape(-1))
+    return tuple(float(q) for q in quat)  # type: ignore[return-value]
+
+
+def _vec(values: Any) -> tuple[float, float, float]:
+    return tuple(float(v) for v in values)  # type: ignore[return-value]
+
+
+def hull_box(hull: dict[str, Any]) -> Primitive:
+    """The hull's bounding box in the body frame."""
+    low, high = np.asarray(hull["body_min"]), np.asarray(hull["body_max"])
+    return Primitive("box", _vec((high - low) / 2), _vec((high + low) / 2))
+
+
+def hull_capsule(hull: dict[str, Any]) -> Primitive:
+    """A capsule along the longest axis of the hull's geom-frame box, as long as the box, radius the mean of
+    the two shorter half-extents (the smaller one for a flat cross-section)."""
+    rot = _quat_to_mat(hull["geom_quat"])
+    center = np.asarray(hull["geom_pos"]) + rot @ np.asarray(hull["center"])
+    half = np.asarray(hull["half"], dtype=float)
+    axis = int(np.argmax(half))
+    section = np.delete(half, axis)
+    flat = section.min() < FLAT_RATIO * section.max()
+    radius = float(section.min() if flat else section.mean())
+    half_length = max(float(half[axis]) - radius, 0.0)
+    # Reorder the geom frame's axes so that z (MuJoCo's capsule axis) is the box's longest axis.
+    frame = rot[:, [(axis + 1) % 3, (axis + 2) % 3, axis]]
+    return Primitive("capsule", (radius, half_length, 0.0), _vec(center), _mat_to_quat(frame))
+
+
+def foot_box(sole: dict[str, Any]) -> Primitive:
+    """A box whose underside is the foot's sole, up to the top of the foot's hull."""
+    (x0, x1), (y0, y1), bottom, top = sole["x"], sole["y"], sole["z"], sole["top"]
+    size = ((x1 - x0) / 2, (y1 - y0) / 2, (top - bottom) / 2)
+    return Primitive("box", _vec(size), _vec(((x1 + x0) / 2, (y1 + y0) / 2, (top + bottom) / 2)))
+
+
+def collision_primitive(geom: dict[str, Any], hulls: dict[str, dict[str, Any]], sole: dict[str, Any]) -> Primitive:
+    """The primitive of one collision geom of the figures (``hulls``: the mesh hulls keyed by body)."""
+    if geom["type"] != "mesh":
+        return Primitive(geom["type"], _vec(geom["size"]), _vec(geom["pos"]), tuple(geom["quat"]))  # type: ignore[arg-type]
+    body = geom["body"]
+    if body in FOOT_BODIES:
+        return foot_box(sole)
+    if body not in hulls:
+        raise ValueError(f"No hull figures for the mesh collision geom of body {body!r}.")
+    return hull_box(hulls[body]) if body in BOX_HULL_BODIES else hull_capsule(hulls[body])
+
+
+def is_hand(body: str) -> bool:
+    """Whether ``body`` belongs to one of the two dexterous hands (their own contact parameters)."""
+    return body.startswith(HAND_PREFIXES)
