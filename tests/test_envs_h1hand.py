@@ -1,4 +1,7 @@
-"""Tests of the H1-hand suite: robot figures, passive behaviour against upstream, rewards, IDs, rendering."""
+"""Tests of the H1-hand suite: robot figures, passive behaviour against upstream, rewards, IDs, rendering.
+
+Parity with upstream on identical states and the tasks' special rules: ``test_envs_h1hand_parity.py``.
+"""
 
 from __future__ import annotations
 
@@ -16,8 +19,9 @@ import pytest
 
 import envs
 from envs import h1hand
-from envs.h1hand import robot, scenes, tasks
+from envs.h1hand import rewards, robot, scenes, tasks
 from envs.h1hand.env import IMPLEMENTATION, H1HandEnv
+from envs.h1hand.tolerance import tolerance
 
 FIG = robot.figures()
 REPO = Path(__file__).resolve().parents[1]
@@ -72,11 +76,16 @@ def test_spaces_and_action_mapping(run_env):
     assert space.shape == (61,) and space.dtype == np.float32
     assert np.all(space.low == -1) and np.all(space.high == 1)
     low, high = run_env.model.actuator_ctrlrange.T
-    np.testing.assert_allclose(run_env.action_to_ctrl(np.zeros(61)), (low + high) / 2)
-    np.testing.assert_allclose(run_env.action_to_ctrl(np.ones(61)), high)
-    np.testing.assert_allclose(run_env.action_to_ctrl(-2 * np.ones(61)), low)  # clipped
+    # Upstream's mapping: (a + 1) / 2 * (high - low) + low with the bounds cast to float32.
+    low32, high32 = low.astype(np.float32), high.astype(np.float32)
+    action = np.linspace(-1, 1, 61, dtype=np.float32)
+    np.testing.assert_array_equal(run_env.action_to_ctrl(action), (action + 1) / 2 * (high32 - low32) + low32)
+    np.testing.assert_allclose(run_env.action_to_ctrl(np.zeros(61)), (low + high) / 2, atol=1e-6)
+    np.testing.assert_allclose(run_env.action_to_ctrl(np.ones(61)), high, atol=1e-6)
+    np.testing.assert_allclose(run_env.action_to_ctrl(-2 * np.ones(61)), low, atol=1e-6)  # clipped
+    np.testing.assert_allclose(run_env.ctrl_to_action(run_env.action_to_ctrl(action)), action, atol=1e-6)
     run_env.step(np.ones(61, dtype=np.float32))
-    np.testing.assert_allclose(run_env.data.ctrl, high)
+    np.testing.assert_allclose(run_env.data.ctrl, high, atol=1e-6)
 
 
 def test_reset_is_keyframe_plus_small_noise(run_env):
@@ -126,6 +135,37 @@ def test_random_actions_fall_within_30_to_100_steps(run_env):
 
 
 # --- rewards against hand computations ------------------------------------------------------------------------
+@pytest.mark.parametrize("sigmoid,value_at_margin", [("gaussian", 0.1), ("linear", 0.0), ("quadratic", 0.0),
+                                                     ("linear", 0.3)])
+@pytest.mark.parametrize("bounds,margin", [((0.0, 0.0), 1.0), ((1.65, math.inf), 0.4125), ((-0.19, 0.19), 0.2),
+                                           ((-1.0, 1.0), 0.0)])
+def test_tolerance_matches_dm_control(sigmoid, value_at_margin, bounds, margin):
+    from dm_control.utils.rewards import tolerance as dm_tolerance
+
+    for x in np.linspace(-3.0, 3.0, 121):
+        expected = dm_tolerance(x, bounds=bounds, margin=margin, sigmoid=sigmoid, value_at_margin=value_at_margin)
+        assert tolerance(x, bounds, margin, sigmoid, value_at_margin) == pytest.approx(expected, rel=1e-12, abs=1e-15)
+
+
+def test_tolerance_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="Lower bound"):
+        tolerance(0.0, bounds=(1.0, 0.0))
+    with pytest.raises(ValueError, match="margin"):
+        tolerance(0.0, margin=-1.0)
+    with pytest.raises(ValueError, match="sigmoid"):
+        tolerance(0.0, margin=1.0, sigmoid="cosine")
+    with pytest.raises(ValueError, match="value_at_margin"):
+        tolerance(0.0, margin=1.0, value_at_margin=0.0)
+
+
+def test_small_control_is_the_quadratic_tolerance():
+    from dm_control.utils.rewards import tolerance as dm_tolerance
+
+    forces = np.linspace(-25.0, 25.0, 61)
+    expected = (4 + np.mean(dm_tolerance(forces, margin=10, sigmoid="quadratic", value_at_margin=0))) / 5
+    assert rewards.small_control(forces) == pytest.approx(expected, rel=1e-12)
+
+
 def _pose(env: H1HandEnv, root_z: float, pitch: float = 0.0, vx: float = 0.0, force_on: str | None = None,
           force: float = 0.0) -> None:
     """Keyframe joints, root at ``root_z`` pitched by ``pitch``, the whole robot moving at ``vx``; every
@@ -153,7 +193,7 @@ def test_stand_reward_is_one_when_tall_upright_and_still():
     assert info["standing"] == pytest.approx(1.0)
     assert info["upright"] == pytest.approx(1.0)
     assert info["small_control"] == pytest.approx(1.0)
-    assert info["still"] == pytest.approx(1.0)
+    assert info["dont_move"] == pytest.approx(1.0)
     assert reward == pytest.approx(1.0)
 
 
@@ -189,65 +229,26 @@ def test_stair_terms_and_termination():
     assert env.task.terminated(env.data)
 
 
-def test_sit_reward_on_the_chair():
-    env = make("sit_simple")
-    _pose(env, root_z=0.60)
-    seat = env.data.geom_xpos[env.model.geom("chair_seat").id].copy()
-    assert seat[0] == pytest.approx(scenes.CHAIR_POS[0])
-    env.data.qpos[0:2] = seat[:2]
-    mujoco.mj_forward(env.model, env.data)
-    reward, info = env.task.reward(env.data)
-    sitting = gaussian_tol((0.68 - 0.60) / 0.2)
-    assert info["sitting"] == pytest.approx(sitting, rel=1e-6)
-    assert info["on_chair"] == pytest.approx(1.0)
-    assert info["posture"] == pytest.approx(1.0)  # head - imu = 0.7 - 0.278 lies in (0.35, 0.45)
-    assert reward == pytest.approx(0.5 * sitting + 0.5, rel=1e-6)
-    env.data.qpos[0] = seat[0] + 0.39  # 0.2 beyond the +-0.19 bound: on_chair at its margin value 0.1
-    mujoco.mj_forward(env.model, env.data)
-    assert env.task.reward(env.data)[1]["on_chair"] == pytest.approx(0.1, rel=1e-6)
-    _pose(env, root_z=0.45)
-    assert env.task.terminated(env.data)
-
-
-def test_maze_checkpoint_bonus_and_wall_penalty():
-    env = make("maze")
-    _pose(env, root_z=0.95)
-    env.task.reset(env.data, np.random.default_rng(0))
-    env.data.qpos[0:2] = scenes.MAZE_CHECKPOINTS[0]
-    mujoco.mj_forward(env.model, env.data)
-    reward, info = env.task.reward(env.data)
-    assert info["checkpoint_bonus"] == 100.0 and info["checkpoint"] == 1.0
-    assert info["checkpoint_proximity"] == pytest.approx(1.0)
-    assert reward > 100.0
-    assert info["collision"] == 0.0
-    env.data.qpos[0:2] = (3.5, -0.9)  # the robot overlaps the corridor wall at y = -1
-    mujoco.mj_forward(env.model, env.data)
-    reward, info = env.task.reward(env.data)
-    assert info["collision"] == 1.0 and info["checkpoint_bonus"] == 0.0
-    expected = 0.2 * info["standing"] * info["upright"] * info["small_control"] + 0.4 * info["move"]
-    assert reward == pytest.approx(0.1 * (expected + 0.4 * info["checkpoint_proximity"]), rel=1e-6)
-
-
-def test_balance_terminates_when_the_board_leaves_the_sphere():
-    env = make("balance_simple")
-    env.reset(seed=0)
-    assert env.data.site_xpos[env.model.site("head").id, 2] == pytest.approx(1.68 + 0.37, abs=0.03)
-    assert not env.task.terminated(env.data)
-    adr = env.model.jnt_qposadr[env.model.joint("board_free").id]
-    env.data.qpos[adr] = 0.5
-    mujoco.mj_forward(env.model, env.data)
-    assert env.task.terminated(env.data)
-
-
 # --- every task, registration, checkers -----------------------------------------------------------------------
 OBS_DIMS = {"reach": 157, "sit_hard": 164, "balance_simple": 164, "balance_hard": 177}
 
 
 def test_task_table_is_consistent():
-    assert set(h1hand.TASK_NAMES) == set(tasks.TASKS) == set(scenes.SCENES)
+    assert set(h1hand.TASK_NAMES) == set(tasks.TASKS) == set(FIG["scenes"])
     assert envs.list_envs("h1hand") == [f"h1hand-{t}" for t in h1hand.TASK_NAMES]
-    assert {t: tasks.TASKS[t].success_bar for t in ("walk", "stand", "run", "sit_simple", "maze", "pole")} == {
-        "walk": 700, "stand": 800, "run": 700, "sit_simple": 750, "maze": 1200, "pole": 700}
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="Unknown h1hand task"):
+        H1HandEnv(task="dance")
+    with pytest.raises(ValueError, match="render_mode"):
+        H1HandEnv(render_mode="human")
+    with pytest.raises(ValueError, match="frame_skip"):
+        H1HandEnv(frame_skip=0)
+    with pytest.raises(ValueError, match="reset_noise_scale"):
+        H1HandEnv(reset_noise_scale=-0.1)
+    with pytest.raises(ValueError, match="Unknown h1hand task"):
+        scenes.scene_figures("dance")
 
 
 @pytest.mark.parametrize("task", h1hand.TASK_NAMES)
@@ -339,9 +340,10 @@ def test_render_tracking_camera():
 
 
 def test_figures_file_is_compact_copy_of_reference():
-    reference = REPO.parent / "shared" / "reference" / "h1hand_figures.json"
-    if not reference.exists():
+    reference = REPO.parent / "shared" / "reference"
+    robot_figures, task_figures = reference / "h1hand_figures.json", reference / "humanoidbench_tasks.json"
+    if not (robot_figures.exists() and task_figures.exists()):
         pytest.skip("reference figures not beside the checkout")
-    from envs.h1hand.extract_figures import compact
+    from envs.h1hand.extract_figures import compact_all
 
-    assert compact(json.loads(reference.read_text())) == FIG
+    assert compact_all(json.loads(robot_figures.read_text()), json.loads(task_figures.read_text())) == FIG

@@ -1,40 +1,96 @@
-"""The 14 locomotion scenes: a floor plus each task's props, around the robot of :mod:`envs.h1hand.robot`.
+"""The 14 locomotion scenes: a floor, the robot of :mod:`envs.h1hand.robot` and each task's props.
 
-The layouts (hurdle heights, stair rise, slopes, pole grid, maze walls, chair, balance board) are our own
-re-creation of HumanoidBench's scenes, not copies of its assets. The robot is always added first, so its
-76 ``qpos`` / 75 ``qvel`` entries come first; free objects (chair, board, sphere) follow.
+Every prop is built from HumanoidBench's scene figures (``figures.json``, section ``scenes``): hurdles and
+barriers, the tunnel, the maze blocks, the chair (static in sit_simple, free in sit_hard, with its mass and
+inertia), the balance board and sphere, the stair pyramids and walls, the slide ramps and walls, the pole grid
+and barriers. The geoms that the reward and termination rules read keep upstream's names
+(``left_barrier_collision``, ``block_collision_<r><c>``, ``pole_r<i>_c<j>``, ``stand_board_collision``,
+``pivot_sphere_collision``, body ``chair``). The robot comes first, so its 76 ``qpos`` / 75 ``qvel`` entries
+come first; free objects follow in upstream's order (board before sphere).
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import Callable
+from functools import cache
+from typing import Any
 
 import mujoco
 import numpy as np
 
-from envs.h1hand.robot import SCENE_CONAFFINITY, SCENE_CONTYPE, add_robot, set_options
+from envs.h1hand.robot import add_robot, figures, set_options
 
-_BOX = mujoco.mjtGeom.mjGEOM_BOX
-_WALL_RGBA = (0.62, 0.42, 0.3, 1.0)
-_PROP_RGBA = (0.35, 0.5, 0.7, 1.0)
-
-# Heights of the standing surface above the floor (balance boards raise the robot).
-BALANCE_BOARD_TOP = 0.37
-SPHERE_RADIUS = 0.15
-BOARD_HALF = (0.4, 0.4, 0.035)
-CHAIR_SEAT_TOP = 0.5
-CHAIR_POS = (-0.4, 0.0)
-MAZE_CHECKPOINTS = ((3.0, 0.0), (3.0, 6.0), (6.0, 6.0))
-REACH_TARGET_LOW, REACH_TARGET_HIGH = (0.2, -0.2, 0.8), (0.6, 0.6, 1.6)
+_GEOM_TYPES = {
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+}
+_PROP_RGBA = (0.62, 0.42, 0.3, 1.0)
+_FREE_RGBA = (0.35, 0.5, 0.7, 1.0)
+_VISUAL_GROUP, _HIDDEN_GROUP = 2, 3  # groups 0-2 are drawn by default
 
 
-def _static_box(spec: mujoco.MjSpec, name: str, center: tuple[float, ...], half: tuple[float, ...],
-                rgba: tuple[float, ...] = _WALL_RGBA, quat: tuple[float, ...] = (1, 0, 0, 0)) -> None:
-    spec.worldbody.add_geom(
-        name=name, type=_BOX, pos=list(center), size=list(half), quat=list(quat), rgba=list(rgba),
-        contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY,
+def scene_figures(task: str) -> dict[str, Any]:
+    """The scene figures of ``task``: robot keyframe root, world geoms, bodies, objects' keyframe qpos."""
+    scenes = figures()["scenes"]
+    if task not in scenes:
+        raise ValueError(f"Unknown h1hand task {task!r}; choose one of {sorted(scenes)}.")
+    return scenes[task]
+
+
+def _add_geom(body: mujoco.MjsBody, info: dict[str, Any], drawn: bool, rgba: tuple[float, ...]) -> None:
+    """One prop geom: collision geoms collide with everything, visual copies with nothing."""
+    visual = info["visual"]
+    body.add_geom(
+        name=info["name"], type=_GEOM_TYPES[info["type"]], size=info["size"], pos=info["pos"], quat=info["quat"],
+        contype=0 if visual else 1, conaffinity=0 if visual else 1,
+        group=_VISUAL_GROUP if visual else (0 if drawn else _HIDDEN_GROUP), rgba=list(rgba),
     )
+
+
+def _add_body(spec: mujoco.MjSpec, info: dict[str, Any]) -> None:
+    body = spec.worldbody.add_body(name=info["name"], pos=info["pos"])
+    if info["joint"] is not None:
+        body.add_freejoint(name=info["joint"])
+    if info["inertial"] is not None:
+        inertial = info["inertial"]
+        body.explicitinertial = True
+        body.mass, body.inertia = inertial["mass"], inertial["diag_inertia"]
+        body.ipos, body.iquat = inertial["ipos"], inertial["iquat"]
+    has_visuals = any(geom["visual"] for geom in info["geoms"])
+    rgba = _FREE_RGBA if info["joint"] is not None else _PROP_RGBA
+    for geom in info["geoms"]:
+        _add_geom(body, geom, drawn=not has_visuals, rgba=rgba)
+
+
+def _add_slide_ramps(spec: mujoco.MjSpec, prism: dict[str, Any]) -> None:
+    """Upstream's slide is 9 copies of a convex prism mesh (a ramp up to a ridge and down again). Here each
+    ramp is a box whose top face is the ramp's surface and whose end faces are normal to it; the two boxes of a
+    prism are exactly the prism above the floor (they reach below it, where nothing can go)."""
+    vertices = np.asarray(prism["vertices"], dtype=float)
+    x0, ridge_x, x1 = sorted({float(v[0]) for v in vertices})
+    height = float(vertices[:, 2].max())
+    half_width = float(np.abs(vertices[:, 1]).max())
+    body = spec.worldbody.add_body(name="slides")
+    for k, offset in enumerate(prism["offsets_x"]):
+        for name, start, end in (("up", (x0, 0.0), (ridge_x, height)), ("down", (ridge_x, height), (x1, 0.0))):
+            (sx, sz), (ex, ez) = start, end
+            slope = np.arctan2(ez - sz, ex - sx)
+            length = float(np.hypot(ex - sx, ez - sz))
+            half_thickness = height / np.cos(slope) / 2  # reaches the floor below the ridge
+            normal = np.array([-np.sin(slope), np.cos(slope)])
+            center = (np.array([sx + ex, sz + ez]) / 2) - half_thickness * normal
+            body.add_geom(
+                name=f"slide_{k}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[length / 2, half_width, half_thickness], pos=[offset + center[0], 0.0, center[1]],
+                quat=[np.cos(-slope / 2), 0.0, np.sin(-slope / 2), 0.0], rgba=list(_PROP_RGBA),
+            )
+
+
+def _add_goal_marker(spec: mujoco.MjSpec) -> None:
+    """Reach's goal is task state; this mocap sphere only draws it (no collision, no degrees of freedom)."""
+    marker = spec.worldbody.add_body(name="goal_marker", mocap=True)
+    marker.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.05, 0, 0], rgba=[0.9, 0.2, 0.2, 0.6],
+                    contype=0, conaffinity=0, group=_VISUAL_GROUP)
 
 
 def _base_spec() -> mujoco.MjSpec:
@@ -52,168 +108,36 @@ def _base_spec() -> mujoco.MjSpec:
     material.texuniform = True
     spec.worldbody.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, 0, 5],
                              dir=[-0.3, 0.2, -1], diffuse=[0.8, 0.8, 0.8], castshadow=False)
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[60, 60, 0.1], material="grid",
-                            contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
+    # A plane collides everywhere; its size only sets how far it is drawn.
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1], material="grid")
     add_robot(spec)
     return spec
 
 
-def _flat(spec: mujoco.MjSpec) -> None:
-    """Stand, walk, run: the floor only."""
-
-
-def _reach(spec: mujoco.MjSpec) -> None:
-    """A visual target the left hand reaches for (moved on reset through a mocap body)."""
-    target = spec.worldbody.add_body(name="target", mocap=True, pos=[0.4, 0.2, 1.2])
-    target.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.05, 0, 0], rgba=[0.9, 0.2, 0.2, 0.6],
-                    contype=0, conaffinity=0)
-
-
-def _hurdle(spec: mujoco.MjSpec) -> None:
-    """Thin 4 m wide hurdles every 4 m along the track, 0.15 to 0.35 m high."""
-    heights = (0.15, 0.25, 0.35)
-    for i, x in enumerate(np.arange(3.0, 60.0, 4.0)):
-        h = heights[i % len(heights)]
-        _static_box(spec, f"hurdle_{i}", (float(x), 0.0, h / 2), (0.05, 2.0, h / 2))
-
-
-def _crawl(spec: mujoco.MjSpec) -> None:
-    """A 2 m wide tunnel with its ceiling 1.25 m above the floor, starting 1 m ahead of the robot."""
-    _static_box(spec, "tunnel_roof", (16.0, 0.0, 1.25 + 0.05), (15.0, 1.1, 0.05))
-    for side in (-1, 1):
-        _static_box(spec, f"tunnel_wall_{side}", (16.0, 1.05 * side, 0.65), (15.0, 0.05, 0.65), _PROP_RGBA)
-
-
-def _maze(spec: mujoco.MjSpec) -> None:
-    """A 2 m wide corridor through the checkpoints (0,0) -> (3,0) -> (3,6) -> (6,6), walls 1.5 m high."""
-    walls = (  # (x0, y0, x1, y1) centre lines
-        (-1, -1, 4, -1), (-1, -1, -1, 1), (-1, 1, 2, 1), (4, -1, 4, 5),
-        (2, 1, 2, 7), (2, 7, 7, 7), (4, 5, 7, 5), (7, 5, 7, 7),
-    )
-    for i, (x0, y0, x1, y1) in enumerate(walls):
-        half = (abs(x1 - x0) / 2 + 0.05, abs(y1 - y0) / 2 + 0.05, 0.75)
-        _static_box(spec, f"maze_wall_{i}", ((x0 + x1) / 2, (y0 + y1) / 2, 0.75), half)
-    for i, (x, y) in enumerate(MAZE_CHECKPOINTS):
-        spec.worldbody.add_site(name=f"checkpoint_{i}", pos=[x, y, 0.01], size=[0.3, 0.005, 0],
-                                type=mujoco.mjtGeom.mjGEOM_CYLINDER, rgba=[0.2, 0.8, 0.3, 0.5])
-
-
-def _chair(parent: mujoco.MjsBody, offset: tuple[float, float, float]) -> None:
-    """Seat (0.5 x 0.5 m, top at 0.5 m), four legs and a back rest, as geoms of ``parent``."""
-    ox, oy, oz = offset
-    seat_half = (0.25, 0.25, 0.03)
-    common = dict(type=_BOX, contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY, rgba=list(_PROP_RGBA))
-    parent.add_geom(name="chair_seat", pos=[ox, oy, oz + CHAIR_SEAT_TOP - seat_half[2]], size=list(seat_half), **common)
-    leg_h = (CHAIR_SEAT_TOP - 2 * seat_half[2]) / 2
-    for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
-        parent.add_geom(name=f"chair_leg_{i}", pos=[ox + 0.22 * sx, oy + 0.22 * sy, oz + leg_h],
-                        size=[0.025, 0.025, leg_h], **common)
-    parent.add_geom(name="chair_back", pos=[ox - 0.23, oy, oz + CHAIR_SEAT_TOP + 0.3], size=[0.02, 0.25, 0.3], **common)
-
-
-def _sit_simple(spec: mujoco.MjSpec) -> None:
-    """A fixed chair right behind the robot."""
-    _chair(spec.worldbody, (CHAIR_POS[0], CHAIR_POS[1], 0.0))
-
-
-def _sit_hard(spec: mujoco.MjSpec) -> None:
-    """The chair as a free 6 kg body; its pose is randomised on reset."""
-    chair = spec.worldbody.add_body(name="chair", pos=[CHAIR_POS[0], CHAIR_POS[1], 0.0])
-    chair.add_freejoint(name="chair_free")
-    chair.explicitinertial = True
-    chair.mass, chair.ipos, chair.inertia = 6.0, [0.0, 0.0, 0.45], [0.3, 0.3, 0.25]
-    _chair(chair, (0.0, 0.0, 0.0))
-
-
-def _board(spec: mujoco.MjSpec) -> None:
-    board = spec.worldbody.add_body(name="board", pos=[0.0, 0.0, BALANCE_BOARD_TOP - BOARD_HALF[2]])
-    board.add_freejoint(name="board_free")
-    board.explicitinertial = True
-    board.mass, board.inertia = 4.0, [0.215, 0.215, 0.427]
-    board.add_geom(name="board", type=_BOX, size=list(BOARD_HALF), rgba=list(_PROP_RGBA),
-                   contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
-
-
-def _balance_simple(spec: mujoco.MjSpec) -> None:
-    """A free board on a fixed sphere (sphere top 0.30 m, board top 0.37 m)."""
-    spec.worldbody.add_geom(name="sphere", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[SPHERE_RADIUS, 0, 0],
-                            pos=[0, 0, SPHERE_RADIUS], rgba=list(_WALL_RGBA),
-                            contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
-    _board(spec)
-
-
-def _balance_hard(spec: mujoco.MjSpec) -> None:
-    """A free board on a free 3 kg sphere that rolls on the floor (it is pushed on reset)."""
-    sphere = spec.worldbody.add_body(name="sphere_body", pos=[0, 0, SPHERE_RADIUS])
-    sphere.add_freejoint(name="sphere_free")
-    sphere.add_geom(name="sphere", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[SPHERE_RADIUS, 0, 0], mass=3.0,
-                    rgba=list(_WALL_RGBA), contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
-    sphere.explicitinertial = True
-    sphere.mass, sphere.inertia = 3.0, [0.4 * 3.0 * SPHERE_RADIUS**2] * 3
-    _board(spec)
-
-
-def _stair(spec: mujoco.MjSpec) -> None:
-    """Ten 0.1 m steps up (0.4 m deep), a 2 m landing, ten steps down; repeated twice, 4 m wide."""
-    rise, run, n = 0.1, 0.4, 10
-    x = 1.5
-    for flight in range(2):
-        for i in range(n):
-            h = rise * (i + 1)
-            _static_box(spec, f"stair_up_{flight}_{i}", (x + run / 2, 0.0, h / 2), (run / 2, 2.0, h / 2))
-            x += run
-        _static_box(spec, f"stair_top_{flight}", (x + 1.0, 0.0, rise * n / 2), (1.0, 2.0, rise * n / 2))
-        x += 2.0
-        for i in range(n):
-            h = rise * (n - i)
-            _static_box(spec, f"stair_down_{flight}_{i}", (x + run / 2, 0.0, h / 2), (run / 2, 2.0, h / 2))
-            x += run
-        x += 2.0
-
-
-def _slide(spec: mujoco.MjSpec) -> None:
-    """Ramps of 10 degrees: 5 m up, a 2 m plateau, 5 m down; repeated twice, 4 m wide."""
-    slope = np.deg2rad(10.0)
-    length, thick = 5.0, 0.1
-    top = length * np.sin(slope)
-    x = 1.5
-    for k in range(2):
-        for sign, name in ((1, "up"), (-1, "down")):
-            run = length * np.cos(slope)
-            cx, cz = x + run / 2, top / 2 - thick / 2 * np.cos(slope)
-            quat = (np.cos(-sign * slope / 2), 0.0, np.sin(-sign * slope / 2), 0.0)
-            _static_box(spec, f"slide_{name}_{k}", (cx, 0.0, cz), (length / 2, 2.0, thick / 2), quat=quat)
-            x += run
-            if sign == 1:
-                _static_box(spec, f"slide_top_{k}", (x + 1.0, 0.0, top / 2), (1.0, 2.0, top / 2))
-                x += 2.0
-        x += 2.0
-
-
-def _pole(spec: mujoco.MjSpec) -> None:
-    """A grid of 2 m poles (3 cm radius), 1 m apart, leaving the robot's start free."""
-    for i, x in enumerate(np.arange(1.0, 21.0, 1.0)):
-        for j, y in enumerate((-2.5, -1.5, -0.5, 0.5, 1.5, 2.5)):
-            spec.worldbody.add_geom(name=f"pole_{i}_{j}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.03, 1.0, 0],
-                                    pos=[float(x) + 0.5 * (j % 2), y, 1.0], rgba=list(_WALL_RGBA),
-                                    contype=SCENE_CONTYPE, conaffinity=SCENE_CONAFFINITY)
-
-
-SCENES: dict[str, Callable[[mujoco.MjSpec], None]] = {
-    "stand": _flat, "walk": _flat, "run": _flat, "reach": _reach, "hurdle": _hurdle, "crawl": _crawl,
-    "maze": _maze, "sit_simple": _sit_simple, "sit_hard": _sit_hard, "balance_simple": _balance_simple,
-    "balance_hard": _balance_hard, "stair": _stair, "slide": _slide, "pole": _pole,
-}
-
-
 def build_spec(task: str) -> mujoco.MjSpec:
     """The uncompiled scene of ``task`` with the robot in it."""
+    scene = scene_figures(task)
     spec = _base_spec()
-    SCENES[task](spec)
+    for geom in scene["world"]:
+        _add_geom(spec.worldbody, geom, drawn=True, rgba=_PROP_RGBA)
+    for body in scene["bodies"]:
+        _add_body(spec, body)
+    if "prism" in scene:
+        _add_slide_ramps(spec, scene["prism"])
+    if task == "reach":
+        _add_goal_marker(spec)
     return spec
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_model(task: str) -> mujoco.MjModel:
     """The compiled scene of ``task`` (cached; environments share it and never modify it)."""
     return build_spec(task).compile()
+
+
+def keyframe_qpos(task: str) -> np.ndarray:
+    """The task's keyframe ``qpos``: the robot's posture with the task's root pose, then the free objects'."""
+    scene = scene_figures(task)
+    robot = np.asarray(figures()["keyframe_qpos0"], dtype=float)
+    robot[:7] = scene["robot_root"]
+    return np.concatenate([robot, np.asarray(scene["objects_qpos0"], dtype=float)])
