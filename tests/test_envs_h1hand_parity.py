@@ -278,7 +278,7 @@ def test_balance_termination_rules(task):
     assert env.task.terminated(env.data)
     # (a) the sphere touches something other than the floor and the board: the robot
     fixed_state(env, "A")
-    env.data.qpos[0:3] = (0.0, 0.0, 1.1)  # the robot sinks around the sphere, which touches its shins
+    env.data.qpos[0:3] = (-0.05, -0.2, 1.2)  # the left foot and shin sink into the sphere
     env.data.qpos[board:board + 3] = (0.0, 3.0, 0.37)
     mujoco.mj_forward(env.model, env.data)
     pairs = {tuple(sorted(env.model.geom(g).name for g in pair)) for pair in env.data.contact.geom[: env.data.ncon]}

@@ -10,7 +10,9 @@ which MuJoCo aligns with the mesh's principal axes, and in the body frame):
 - every other hull (thighs, shins, hip rolls, torso, arm links, finger and thumb tips): a capsule along the
   longest axis of the geom-frame box, spanning the box's length, radius the mean of its two shorter
   half-extents, or the smaller one where the cross-section is flat (the torso, 0.18 x 0.34 m), so that the
-  capsule does not stand out in front of and behind the hull.
+  capsule does not stand out in front of and behind the hull. The legs' hulls (hip roll, thigh, shin) sit
+  tilted in their geom-frame boxes, so such a capsule would stand 1-5 cm out of the body-frame box, into the
+  hip and the chair; their capsules are the largest that also lie in the body-frame box (thinner or shorter, and moved).
 
 Measured against upstream's hulls (volume overlap, intersection over union), this rule gives 0.6-0.84 per link,
 where the plain boxes give 0.44-0.74 and overshoot the hull at every corner (so they touch neighbouring links
@@ -31,6 +33,8 @@ import numpy as np
 HAND_PREFIXES = ("lh_", "rh_")
 FOOT_BODIES = ("left_ankle_link", "right_ankle_link")
 BOX_HULL_BODIES = ("pelvis",)
+BODY_BOX_BODIES = tuple(f"{side}_{link}" for side in ("left", "right")
+                        for link in ("hip_roll_link", "hip_pitch_link", "knee_link"))
 FLAT_RATIO = 0.6  # cross-sections flatter than this (shorter / longer half-extent) are fitted by the smaller
 
 
@@ -82,6 +86,27 @@ def hull_capsule(hull: dict[str, Any]) -> Primitive:
     return Primitive("capsule", (radius, half_length, 0.0), _vec(center), _mat_to_quat(frame))
 
 
+def fit_into_box(capsule: Primitive, low: np.ndarray, high: np.ndarray) -> Primitive:
+    """The largest capsule (by volume) with ``capsule``'s axis, radius and length at most ``capsule``'s, that
+    lies in the box ``low``-``high`` (moved as little as needed)."""
+    radius0, half_length0 = capsule.size[0], capsule.size[1]
+    axis = np.abs(_quat_to_mat(capsule.quat)[:, 2])
+    half = (np.asarray(high) - np.asarray(low)) / 2
+    best = (0.0, 0.0, 0.0)  # (volume, radius, half-length)
+    for radius in np.linspace(radius0, 0.0, 201)[:-1]:
+        room = (half - radius) / np.maximum(axis, 1e-12)  # half-length that fits along each box axis
+        if np.any(half < radius):
+            continue
+        half_length = min(half_length0, float(room.min()))
+        volume = np.pi * radius**2 * (2 * half_length + 4 * radius / 3)
+        if volume > best[0]:
+            best = (volume, float(radius), half_length)
+    _, radius, half_length = best
+    reach = axis * half_length + radius  # the capsule's half-extent along each box axis
+    center = np.clip(capsule.pos, np.asarray(low) + reach, np.asarray(high) - reach)
+    return Primitive("capsule", (radius, half_length, 0.0), _vec(center), capsule.quat)
+
+
 def foot_box(sole: dict[str, Any]) -> Primitive:
     """A box whose underside is the foot's sole, up to the top of the foot's hull."""
     (x0, x1), (y0, y1), bottom, top = sole["x"], sole["y"], sole["z"], sole["top"]
@@ -98,7 +123,13 @@ def collision_primitive(geom: dict[str, Any], hulls: dict[str, dict[str, Any]], 
         return foot_box(sole)
     if body not in hulls:
         raise ValueError(f"No hull figures for the mesh collision geom of body {body!r}.")
-    return hull_box(hulls[body]) if body in BOX_HULL_BODIES else hull_capsule(hulls[body])
+    hull = hulls[body]
+    if body in BOX_HULL_BODIES:
+        return hull_box(hull)
+    capsule = hull_capsule(hull)
+    if body in BODY_BOX_BODIES:
+        capsule = fit_into_box(capsule, np.asarray(hull["body_min"]), np.asarray(hull["body_max"]))
+    return capsule
 
 
 def is_hand(body: str) -> bool:
