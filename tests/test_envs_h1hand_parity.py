@@ -509,3 +509,32 @@ def test_run_terminates_within_three_steps_of_upstream(policy):
         while not env.step(action)[2] and step < 200:
             step += 1
         assert abs(step - upstream) <= 3, (seed, step, upstream)
+
+
+# --- scene geometry ---------------------------------------------------------------------------------------------------
+def _surface_z(env: H1HandEnv, x: float, y: float) -> float:
+    """Height of the highest surface under (x, y), with the robot moved out of the way."""
+    mujoco.mj_resetData(env.model, env.data)
+    env.data.qpos[:] = env.init_qpos
+    env.data.qpos[0:2] = (-60.0, -60.0)
+    mujoco.mj_forward(env.model, env.data)
+    geom = np.array([-1], dtype=np.int32)
+    distance = mujoco.mj_ray(env.model, env.data, np.array([x, y, 10.0]), np.array([0.0, 0.0, -1.0]),
+                             None, 1, -1, geom)
+    return 10.0 - distance
+
+
+@pytest.mark.parametrize("task,points", [
+    ("hurdle", [((7.0, 0.0), 0.375), ((70.0, 4.0), 0.375), ((10.0, 0.0), 0.0), ((10.0, 4.6), 2.0)]),
+    ("stair", [((0.6, 0.0), 0.18), ((1.2, 0.0), 0.36), ((3.2, 4.9), 0.9), ((6.2, 0.0), 0.0), ((23.8, 0.0), 0.18)]),
+    # the slide: 0.35 slope up from x = 0.3 to a 1.75 m ridge at 5.3, down to the floor at 10.3, repeated
+    ("slide", [((2.8, 0.0), 0.875), ((5.3, 0.0), 1.75), ((7.8, 3.0), 0.875), ((10.3, 0.0), 0.0),
+               ((85.3, 0.0), 1.75), ((90.5, 0.0), 0.0)]),
+    ("crawl", [((10.0, 0.0), 1.55), ((1.0, 0.0), 0.0), ((10.0, 1.3), 1.55)]),
+    ("maze", [((0.0, 0.0), 0.0), ((1.5, 1.5), 1.2), ((4.5, 4.5), 1.2), ((6.0, 3.0), 0.0)]),
+    ("pole", [((1.0, 0.75), 2.0), ((2.0, 0.0), 2.0), ((1.5, 0.0), 0.0), ((20.0, 3.1), 2.0)]),
+])
+def test_scene_surfaces(task, points):
+    env = make(task)
+    for (x, y), height in points:
+        assert _surface_z(env, x, y) == pytest.approx(height, abs=1e-6), (x, y)

@@ -13,7 +13,6 @@ from envs.h1hand.scenes import build_model, keyframe_qpos
 from envs.h1hand.tasks import TASKS
 
 IMPLEMENTATION = "sb3_tdmpc_pc2"
-ROBOT_NQ, ROBOT_NV = 76, 75
 
 
 class H1HandEnv(gym.Env):

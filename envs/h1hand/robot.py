@@ -21,6 +21,7 @@ import numpy as np
 from envs.h1hand.collision import collision_primitive, is_hand
 
 FIGURES_PATH = Path(__file__).with_name("figures.json")
+ROBOT_NQ, ROBOT_NV = 76, 75  # the robot's qpos / qvel entries, first in every scene
 
 # Position of the tracking camera relative to the robot's centre of mass (it looks at the centre of mass).
 TRACK_CAMERA_OFFSET = (-1.2, -3.2, 1.8)

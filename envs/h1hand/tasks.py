@@ -16,6 +16,7 @@ import numpy as np
 
 from envs.h1hand import rewards
 from envs.h1hand.rewards import INF, STAND_HEIGHT
+from envs.h1hand.robot import ROBOT_NV
 from envs.h1hand.tolerance import tolerance
 
 FLOOR = "floor"
@@ -168,7 +169,7 @@ class Reach(Task):
     def reward(self, data: mujoco.MjData) -> tuple[float, Info]:
         distance = float(np.linalg.norm(data.site_xpos[self._hand] - self.goal))
         healthy = 5.0 * float(data.xmat[self._pelvis, 8])
-        motion = float(np.sum(data.qvel[:75] ** 2))
+        motion = float(np.sum(data.qvel[:ROBOT_NV] ** 2))
         close = 5.0 if distance < 1.0 else 0.0
         success = 10.0 if distance < 0.05 else 0.0
         info = {"hand_dist": distance, "healthy_reward": healthy, "motion_penalty": motion,
