@@ -226,6 +226,8 @@ def bench_config(
     With ``compile`` the first call of each figure (which compiles) is timed on its own
     (``*_first_call_s``) and left out of the figure.
     """
+    if compile:
+        _reset_compiler()
     model = _build(obs_dim, action_dim, model_size, device, batch_size, compile=compile, **kwargs)
     policy, config = model.policy, model.planner_config
     shapes = NetworkShapes.from_world_model(policy.world_model)
@@ -259,6 +261,13 @@ def bench_config(
     return out
 
 
+def _reset_compiler() -> None:
+    """Forget the graphs compiled for earlier models of this process: each model instance and shape
+    costs recompilations, and one process benchmarking many would reach Dynamo's recompile limit
+    (beyond which it falls back to eager)."""
+    th._dynamo.reset()
+
+
 def _time_once(fn: Callable[[], Any], device: th.device) -> float:
     _sync(device)
     start = time.perf_counter()
@@ -268,11 +277,33 @@ def _time_once(fn: Callable[[], Any], device: th.device) -> float:
 
 
 class _StepClock(BaseCallback):
-    """Records (num_timesteps, time) at every env step once the seed phase and its update burst are over."""
+    """Records (num_timesteps, time) at every env step once the seed phase and its update burst are
+    over, and the time spent in planning (``policy.act``) and in updates (``_update``) after that."""
 
     def __init__(self, start_after: int, device: th.device) -> None:
         super().__init__()
-        self.start_after, self.device, self.marks = start_after, device, []
+        self.start_after, self.device = start_after, device
+        self.marks: list[tuple[int, float]] = []
+        self.plan_s: list[float] = []
+        self.update_s: list[float] = []
+
+    def _init_callback(self) -> None:
+        model, policy = self.model, self.model.policy
+        plan, update = policy.act, model._update
+
+        def timed(fn: Callable[..., Any], into: list[float]) -> Callable[..., Any]:
+            def wrapper(*args: Any, **kwargs: Any) -> Any:
+                if not self.marks:  # still in the seed phase or the warm-up
+                    return fn(*args, **kwargs)
+                start = time.perf_counter()
+                result = fn(*args, **kwargs)
+                _sync(self.device)
+                into.append(time.perf_counter() - start)
+                return result
+            return wrapper
+
+        policy.act = timed(plan, self.plan_s)
+        model._update = timed(update, self.update_s)
 
     def _on_step(self) -> bool:
         if self.num_timesteps > self.start_after:
@@ -280,26 +311,54 @@ class _StepClock(BaseCallback):
             self.marks.append((self.num_timesteps, time.perf_counter()))
         return True
 
+    def figures(self) -> dict[str, float]:
+        """Steps/s over the marks; the plan and update calls that fell between the first and last mark."""
+        (n0, t0), (n1, t1) = self.marks[0], self.marks[-1]
+        steps = n1 - n0
+        plans, updates = self.plan_s[:steps], self.update_s[:steps]  # those after the first mark
+        plan_ms, update_ms = 1e3 * statistics.median(plans), 1e3 * statistics.median(updates)
+        rate = steps / (t1 - t0)
+        return {
+            "steps_per_s": rate,
+            "plan_ms": plan_ms,
+            "update_ms": update_ms,
+            "plan_update_bound": 1e3 / (plan_ms + update_ms),
+            "fraction_of_bound": rate * (plan_ms + update_ms) / 1e3,
+            "plan_update_share": (sum(plans) + sum(updates)) / (t1 - t0),
+        }
+
 
 def bench_learn(
-    model_size: int | None, steps: int, device: th.device, seed_steps: int = 100, warmup: int = 3,
+    model_size: int | None, steps: int, device: th.device, seed_steps: int = 300, warmup: int = 3,
     compile: bool = False, **kwargs: Any,
-) -> float:
-    """Env steps/s of ``learn`` on ``cartpole-swingup`` while planning and updating (UTD 1).
+) -> dict[str, float]:
+    """Env steps/s of ``learn`` on ``cartpole-swingup`` while planning and updating (UTD 1), set
+    against the plan and update calls of the same steps.
 
     The clock starts ``warmup`` steps after the seed phase (whose first update runs the pretraining
     burst, and which compiles with ``compile``), and measures ``steps`` steps of planning, env step
-    and one update each. ``kwargs`` are further ``TDMPCPC2`` keywords (e.g. a preset).
+    and one update each: ``steps_per_s``; the median ``plan_ms`` and ``update_ms`` of those steps'
+    calls and ``fraction_of_bound``, the steps/s as a fraction of ``1 / (plan + update)``; and
+    ``plan_update_share``, the share of the wall time spent in them (the rest is the env step, buffer
+    add and sample, logging and SB3's bookkeeping). ``kwargs`` are further ``TDMPCPC2`` keywords (e.g. a
+    preset). The seed phase is at least ``horizon + batch_size + 10`` steps, so that updates run from
+    its end on.
     """
+    if compile:
+        _reset_compiler()
     policy_kwargs = {**kwargs.pop("policy_kwargs", {}), "compile": compile}
     if model_size is not None:
         kwargs["model_size"] = model_size
-    model = TDMPCPC2(LEARN_ENV, learning_starts=seed_steps, pretrain_steps=2, buffer_size=seed_steps + warmup + steps + 10,
+    buffer_size = 2 * seed_steps + warmup + steps + 1000
+    model = TDMPCPC2(LEARN_ENV, learning_starts=seed_steps, pretrain_steps=2, buffer_size=buffer_size,
                      device=device, seed=0, policy_kwargs=policy_kwargs, **kwargs)
+    seed_steps = max(seed_steps, model.horizon + model.batch_size + 10)
+    if seed_steps + warmup + steps >= model.buffer_size:
+        raise ValueError(f"bench_learn: seed_steps={seed_steps} too large for the buffer; lower batch_size")
+    model.learning_starts = seed_steps
     clock = _StepClock(seed_steps + 1 + warmup, device)
     model.learn(seed_steps + 1 + warmup + steps, callback=clock)
-    (n0, t0), (n1, t1) = clock.marks[0], clock.marks[-1]
-    return (n1 - n0) / (t1 - t0)
+    return clock.figures()
 
 
 def compile_seconds(model_size: int, obs_dim: int, action_dim: int, cache_dir: str, threads: int) -> dict[str, float]:
@@ -465,15 +524,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for name, size, kwargs in runs:
             for compiled in modes:
                 key = f"{name}_{LEARN_ENV}" + ("_compiled" if compiled else "")
-                rate = bench_learn(size, args.learn_steps, device, compile=compiled, **kwargs)
-                entry: dict[str, float] = {"steps_per_s": rate}
+                entry = bench_learn(size, args.learn_steps, device, compile=compiled, **kwargs)
                 reference = configs.get(f"{name}_5x1" + ("_compiled" if compiled else ""))
-                if reference is not None:  # the same run's plan + update of the cartpole dims
-                    bound = 1e3 / (reference["plan_ms_n1"] + reference["update_ms"])
-                    entry.update(plan_update_bound=bound, fraction_of_bound=rate / bound)
+                if reference is not None:  # the isolated plan + update of the cartpole dims, for comparison
+                    entry["isolated_plan_update_ms"] = reference["plan_ms_n1"] + reference["update_ms"]
                 learn[key] = entry
-                extra = f" ({entry['fraction_of_bound']:.2f} of 1/(plan + update))" if "fraction_of_bound" in entry else ""
-                print(f"learn {key}: {rate:.2f} env steps/s{extra}")
+                print(f"learn {key}: {entry['steps_per_s']:.2f} env steps/s, plan {entry['plan_ms']:.1f} ms + update "
+                      f"{entry['update_ms']:.1f} ms per step: {entry['fraction_of_bound']:.2f} of 1/(plan + update), "
+                      f"{entry['plan_update_share']:.2f} of the time in them")
     compile_times: dict[str, dict[str, float]] = {}
     for spec in args.compile_time:
         size, dims = spec.split(":")
@@ -556,13 +614,13 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
         f"{results['matmul_gflops_run_median']:.0f} GFLOP/s).", "", *rows, "",
     ]
     if results["learn"]:
-        lines += ["| `learn` (cartpole-swingup) | env steps/s | 1 / (plan + update), same run | fraction |",
-                  "|---|---:|---:|---:|"]
-        for key, entry in results["learn"].items():
-            bound, fraction = entry.get("plan_update_bound"), entry.get("fraction_of_bound")
-            bound_text = "" if bound is None else f"{bound:.2f}"
-            fraction_text = "" if fraction is None else f"{fraction:.2f}"
-            lines.append(f"| `{key}` | {entry['steps_per_s']:.2f} | {bound_text} | {fraction_text} |")
+        lines += ["| `learn` (cartpole-swingup) | env steps/s | plan + update ms per step (isolated, above) "
+                  "| 1 / (plan + update) | fraction | time in plan + update |", "|---|---:|---:|---:|---:|---:|"]
+        for key, e in results["learn"].items():
+            isolated = e.get("isolated_plan_update_ms")
+            isolated_text = "" if isolated is None else f" ({isolated:.0f})"
+            lines.append(f"| `{key}` | {e['steps_per_s']:.2f} | {e['plan_ms'] + e['update_ms']:.0f}{isolated_text} | "
+                         f"{e['plan_update_bound']:.2f} | {e['fraction_of_bound']:.2f} | {e['plan_update_share']:.2f} |")
         lines.append("")
     for key, t in results["compile_seconds"].items():
         lines.append(f"- compile time `{key}` (first plan; first update): cold cache {t['cold_plan_s']:.0f} s; "

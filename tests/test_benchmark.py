@@ -95,7 +95,12 @@ def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
 
 
 def test_learn_steps_per_second(tiny_preset):
-    assert benchmark.bench_learn(1, steps=2, device=th.device("cpu"), seed_steps=10, warmup=1) > 0
+    figures = benchmark.bench_learn(1, steps=4, device=th.device("cpu"), seed_steps=10, warmup=1)
+    assert figures["steps_per_s"] > 0 and figures["plan_ms"] > 0 and figures["update_ms"] > 0
+    # plan and update are timed inside the same steps: their share of the wall time is at most 1
+    assert 0 < figures["plan_update_share"] <= 1
+    assert figures["fraction_of_bound"] == pytest.approx(
+        figures["steps_per_s"] * (figures["plan_ms"] + figures["update_ms"]) / 1e3)
 
 
 def test_h1hand_buffer_fits_the_papers_figure():
@@ -111,9 +116,9 @@ def test_learn_figures_set_against_the_same_runs_plan_and_update(tiny_preset, tm
     assert set(learn) == {"1M_cartpole-swingup", "cpu-demo_cartpole-swingup"}
     for key, entry in learn.items():
         plan_update = results["configs"][key.replace("cartpole-swingup", "5x1")]
-        bound = 1e3 / (plan_update["plan_ms_n1"] + plan_update["update_ms"])
-        assert entry["plan_update_bound"] == pytest.approx(bound)
-        assert entry["fraction_of_bound"] == pytest.approx(entry["steps_per_s"] / bound)
+        assert entry["isolated_plan_update_ms"] == pytest.approx(plan_update["plan_ms_n1"] + plan_update["update_ms"])
+        assert entry["plan_update_bound"] == pytest.approx(1e3 / (entry["plan_ms"] + entry["update_ms"]))
+        assert entry["fraction_of_bound"] == pytest.approx(entry["steps_per_s"] / entry["plan_update_bound"])
     for config in results["configs"].values():
         assert config["plan_layer_ratio_n1"] > 0 and config["update_layer_ratio"] > 0
     assert "| `cpu-demo_cartpole-swingup` |" in md.read_text()
