@@ -46,7 +46,8 @@ def maybe_compile(fn: F, enabled: bool, device: th.device | str | None = None) -
     (no C++ compiler, an unsupported backend, ...), warn once and run ``fn`` eagerly from then on.
 
     Shapes are static (``dynamic=False``): each new batch shape compiles once more, and after
-    ``torch._dynamo.config.cache_size_limit`` shapes the function runs eagerly for new ones.
+    ``torch._dynamo.config.recompile_limit`` (8) shapes or model instances the function runs eagerly
+    for new ones (``torch._dynamo.reset()`` between models forgets the old graphs).
     """
     if not enabled:
         return fn
