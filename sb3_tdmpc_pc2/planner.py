@@ -138,9 +138,7 @@ def plan(
     n_envs, horizon, action_dim = warm_start.shape
     num_samples, num_elites, num_pi = config.num_samples, config.num_elites, config.num_pi_trajs
     # Time-major samples, (H, n_envs, num_samples, A): each step's actions are contiguous.
-    actions = z.new_empty(horizon, n_envs, num_samples, action_dim)
-    if num_pi > 0:
-        actions[:, :, :num_pi] = policy_trajectories(world_model, z, num_pi, horizon)
+    pi_actions = policy_trajectories(world_model, z, num_pi, horizon) if num_pi > 0 else None
     mean = th.zeros(horizon, n_envs, action_dim, device=z.device, dtype=z.dtype)
     mean[:-1] = warm_start.transpose(0, 1)[1:]
     std = th.full_like(mean, config.max_std)
@@ -149,7 +147,9 @@ def plan(
 
     for _ in range(config.iterations):
         noise = th.randn(horizon, n_envs, num_samples - num_pi, action_dim, device=z.device, dtype=z.dtype)
-        th.addcmul(mean.unsqueeze(2), std.unsqueeze(2), noise, out=actions[:, :, num_pi:]).clamp_(-1.0, 1.0)
+        sampled = th.addcmul(mean.unsqueeze(2), std.unsqueeze(2), noise).clamp_(-1.0, 1.0)
+        # A new tensor rather than out= into a slice: torch.compile cannot trace a non-contiguous out=.
+        actions = sampled if pi_actions is None else th.cat([pi_actions, sampled], dim=2)
         value = value_fn(world_model, z, actions, config.discount, rollout, projected).nan_to_num_(0.0)
         elite_value, elite_index = value.topk(num_elites, dim=1)  # (n_envs, num_elites)
         elite_actions = actions.gather(2, elite_index[None, :, :, None].expand(horizon, -1, -1, action_dim))

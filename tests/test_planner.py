@@ -159,3 +159,18 @@ def test_use_planner_false_acts_with_the_nominal_policy():
     decision = policy.act(obs, deterministic=True)
     expected = policy.world_model.policy(policy.world_model.encode(obs)).mean_action
     th.testing.assert_close(decision.action, expected)
+
+
+@pytest.mark.parametrize("num_pi_trajs", [0, 4])
+def test_plan_traces_as_one_graph_without_breaks(num_pi_trajs):
+    """torch.compile sees the whole MPPI step as one graph: a break (e.g. an `out=` into a slice of the
+    sample tensor) would leave the iteration loop to Python, with the value estimate compiled apart."""
+    policy = make_policy(num_pi_trajs=num_pi_trajs)
+    policy.set_training_mode(False)
+    z = policy.world_model.encode(th.randn(2, 3))
+    warm = th.zeros(2, policy.planner.horizon, 2)
+    th._dynamo.reset()
+    explanation = th._dynamo.explain(plan)(policy.world_model, z, warm, policy.planner)
+    th._dynamo.reset()
+    assert explanation.graph_break_count == 0, explanation.break_reasons
+    assert explanation.graph_count == 1
