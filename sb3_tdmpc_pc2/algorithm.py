@@ -405,7 +405,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def _compile_pays(self) -> bool:
         """Whether ``compile="auto"`` compiles for this ``learn``: on CPU (where it was measured faster, see
         BENCHMARKS.md), with a C++ compiler for Inductor, and at least :data:`AUTO_COMPILE_MIN_STEPS`
-        planned steps ahead, so that the compile time (a minute or two) is paid back."""
+        planned steps ahead, so that the compile time (a few minutes on a cold cache) is paid back."""
         planned = self._total_timesteps - max(self.num_timesteps, self.learning_starts)
         return self.device.type == "cpu" and planned >= AUTO_COMPILE_MIN_STEPS and cxx_compiler_available()
 
@@ -436,7 +436,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             self._use_compiled(True)
             self.logger.info(
                 "Compiling the planner and the losses (torch.compile): the first plan and the first updates take a "
-                "minute or two. policy_kwargs=dict(compile=False) keeps them eager."
+                "few minutes (seconds once Inductor's cache is warm). policy_kwargs=dict(compile=False) keeps them eager."
             )
         if self._total_timesteps <= self.learning_starts:
             warnings.warn(
