@@ -30,8 +30,12 @@ def faults_per_allocation(env: dict[str, str]) -> tuple[str, float]:
 def test_freed_blocks_are_reused_unless_turned_off():
     import os
 
-    kept, faults = faults_per_allocation({**os.environ, "SB3_TDMPC_KEEP_FREED_MEMORY": "1"})
-    off, faults_off = faults_per_allocation({**os.environ, "SB3_TDMPC_KEEP_FREED_MEMORY": "0"})
+    # glibc raises its mmap threshold by itself as blocks are freed, by an amount that depends on the
+    # process's history; pinning the start value (128 KiB, glibc's default) makes the baseline
+    # deterministic: every 8 MB block is a fresh mmap. keep_freed_memory's mallopt overrides it.
+    env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "131072"}
+    kept, faults = faults_per_allocation({**env, "SB3_TDMPC_KEEP_FREED_MEMORY": "1"})
+    off, faults_off = faults_per_allocation({**env, "SB3_TDMPC_KEEP_FREED_MEMORY": "0"})
     assert (kept, off) == ("True", "False")
     assert faults_off > 4096  # 64 MB of temporaries: at least a quarter of their pages fresh each time
     assert faults < 0.05 * faults_off
