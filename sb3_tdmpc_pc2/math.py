@@ -30,6 +30,15 @@ def bin_centers(num_bins: int, vmin: float, vmax: float, device: th.device | str
     return th.linspace(vmin, vmax, num_bins, device=device)
 
 
+def _two_hot_bins(x: th.Tensor, num_bins: int, vmin: float, vmax: float) -> tuple[th.Tensor, th.Tensor]:
+    """The lower bin index of each scalar of ``x`` (symlog, clamped to ``[vmin, vmax]``) and the weight of
+    the bin above it, both of shape ``(*x.shape, 1)``."""
+    bin_size = (vmax - vmin) / (num_bins - 1)
+    position = (th.clamp(symlog(x), vmin, vmax) - vmin) / bin_size
+    lower = th.floor(position).clamp(max=num_bins - 1)
+    return lower.long().unsqueeze(-1), (position - lower).unsqueeze(-1)
+
+
 def two_hot(x: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
     """Encode scalars as two-hot vectors over ``num_bins`` bins in symlog space.
 
@@ -38,11 +47,7 @@ def two_hot(x: th.Tensor, num_bins: int, vmin: float, vmax: float) -> th.Tensor:
     """
     if x.shape[-1:] == (1,):
         x = x.squeeze(-1)
-    bin_size = (vmax - vmin) / (num_bins - 1)
-    position = (th.clamp(symlog(x), vmin, vmax) - vmin) / bin_size
-    lower = th.floor(position).clamp(max=num_bins - 1)
-    upper_weight = (position - lower).unsqueeze(-1)
-    lower = lower.long().unsqueeze(-1)
+    lower, upper_weight = _two_hot_bins(x, num_bins, vmin, vmax)
     out = th.zeros(*x.shape, num_bins, dtype=x.dtype, device=x.device)
     out.scatter_(-1, lower, 1.0 - upper_weight)
     # At the top bin the upper weight is exactly 0; clamping keeps the index in range.
@@ -65,11 +70,7 @@ def soft_cross_entropy(logits: th.Tensor, target: th.Tensor, num_bins: int, vmin
     """
     if target.shape[-1:] == (1,):
         target = target.squeeze(-1)
-    bin_size = (vmax - vmin) / (num_bins - 1)
-    position = (th.clamp(symlog(target), vmin, vmax) - vmin) / bin_size
-    lower = th.floor(position).clamp(max=num_bins - 1)
-    upper_weight = (position - lower).unsqueeze(-1)
-    lower = lower.long().unsqueeze(-1)
+    lower, upper_weight = _two_hot_bins(target, num_bins, vmin, vmax)
     shape = (*logits.shape[:-1], 1)
     lower, upper_weight = lower.expand(shape), upper_weight.expand(shape)
     # At the top bin the upper weight is exactly 0; clamping keeps the index in range.
