@@ -51,73 +51,44 @@ def mish(x: th.Tensor) -> th.Tensor:
     return th.addcmul(x, x, r, value=-2.0)
 
 
-def _sparse_dropout_mask(x: th.Tensor, p: float) -> th.Tensor:
-    """Flat indices of the dropped entries of ``x``: each entry independently with probability ``p``.
+#: Standard deviations of margin in the number of Geometric gaps drawn per dropout call. The gaps cover
+#: the whole tensor unless a Binomial(n, p) count exceeds its mean by more than this many standard
+#: deviations (plus 64), a probability below 1e-30 per call; the count is static, so torch.compile traces it.
+_GAP_MARGIN_SIGMAS = 12.0
+
+
+def _sparse_keep_multiplier(n: int, p: float, dtype: th.dtype, device: th.device) -> th.Tensor:
+    """``(n,)`` of ``1 / (1 - p)`` with each entry independently set to 0 with probability ``p``.
 
     The gaps between consecutive dropped entries of a Bernoulli(p) sequence are Geometric(p), so drawing
-    the gaps costs about ``p * numel`` draws instead of one per entry.
+    a fixed number of gaps costs about ``p * n`` draws instead of one per entry; positions past the end
+    fall on a sentinel slot that is cut off. Static shapes and no host synchronisation, so the same code
+    runs eagerly and inside one ``torch.compile`` graph, with the same draws (``fallback_random``).
     """
-    n = x.numel()
     expected = n * p
-    count = int(expected + 6.0 * math.sqrt(expected + 1.0)) + 16
-    gaps = th.empty(count, dtype=th.float64, device=x.device).geometric_(p)  # integer sums exact to 2^53
-    positions = gaps.cumsum_(0)
-    while positions[-1] < n:  # rare: not enough gaps drawn to cover the tensor
-        more = th.empty(count, dtype=th.float64, device=x.device).geometric_(p).cumsum_(0).add_(positions[-1])
-        positions = th.cat([positions, more])
-    positions = positions.sub_(1.0)
-    return positions[positions < n].long()
-
-
-class _SparseDropout(th.autograd.Function):
-    """Inverted dropout with the dropped entries drawn sparsely (see :func:`_sparse_dropout_mask`).
-
-    The output is allocated dense in the input's memory layout (``empty_like``), and the entries are
-    dropped by their position in memory (any fixed order of the entries gives the same distribution);
-    the backward zeroes the gradient at the same positions of a tensor of the same layout.
-    """
-
-    @staticmethod
-    def forward(ctx, x: th.Tensor, p: float) -> th.Tensor:  # type: ignore[override]
-        scale = 1.0 / (1.0 - p)
-        out = th.empty_like(x)
-        th.mul(x, scale, out=out)
-        dropped = _sparse_dropout_mask(out, p)
-        out.as_strided((out.numel(),), (1,)).index_fill_(0, dropped, 0.0)
-        ctx.save_for_backward(dropped)
-        ctx.scale, ctx.layout = scale, (out.shape, out.stride())
-        return out
-
-    @staticmethod
-    def backward(ctx, grad: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]
-        (dropped,) = ctx.saved_tensors
-        out = th.empty_strided(*ctx.layout, dtype=grad.dtype, device=grad.device)
-        th.mul(grad, ctx.scale, out=out)
-        out.as_strided((out.numel(),), (1,)).index_fill_(0, dropped, 0.0)
-        return out, None
+    count = int(expected + _GAP_MARGIN_SIGMAS * math.sqrt(expected + 1.0)) + 64
+    gaps = th.empty(count, dtype=th.float64, device=device).geometric_(p)  # integer sums exact to 2^53
+    positions = gaps.cumsum(0).sub(1.0).clamp(max=float(n)).long()
+    keep = th.full((n + 1,), 1.0 / (1.0 - p), dtype=dtype, device=device)
+    return keep.index_fill(0, positions, 0.0)[:n]
 
 
 def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
     """Inverted dropout, as ``F.dropout`` (each entry zeroed with probability ``p``, the rest scaled by
-    ``1 / (1 - p)``).
+    ``1 / (1 - p)``); the gradient passes through the same mask.
 
-    On CPU the dropped entries are drawn sparsely, one Geometric draw per dropped entry (``F.dropout``'s
-    per-entry Bernoulli draws dominate the Q ensemble's first layer there), also under ``torch.compile``;
-    on other devices from one uniform draw per entry.
+    On CPU the dropped entries are drawn sparsely, one Geometric draw per dropped entry
+    (:func:`_sparse_keep_multiplier`; ``F.dropout``'s per-entry Bernoulli draws dominate the Q ensemble's
+    first layer there); on other devices from one uniform draw per entry. Entries are taken in ``x``'s
+    logical (row-major) order.
     """
     if not training or p == 0.0:
         return x
     if x.device.type == "cpu":
-        return _sparse_dropout(x, p)
-    keep = th.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))
+        keep = _sparse_keep_multiplier(x.numel(), p, x.dtype, x.device).view(x.shape)
+    else:
+        keep = th.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))
     return x * keep
-
-
-@th.compiler.disable
-def _sparse_dropout(x: th.Tensor, p: float) -> th.Tensor:
-    # Run eagerly also inside torch.compile (a graph break): the number of dropped entries is data-dependent,
-    # and compiled and eager code then make the same draws.
-    return _SparseDropout.apply(x, p)
 
 
 class Mish(nn.Module):
@@ -237,7 +208,7 @@ class EnsembleMLP(nn.Module):
         n = w0.shape[1]
         # (N, in) @ (in, n * out) -> (n, N, out)
         h = (x @ w0.reshape(x.shape[-1], -1)).reshape(x.shape[0], n, -1).transpose(0, 1) + b0
-        if self.dropout > 0 and self.training:  # outside the loop: torch.compile resumes after it
+        if self.dropout > 0 and self.training:
             h = dropout(h, self.dropout)
         h = normalize(h, 0)
         for i in range(1, len(self.weights)):

@@ -178,6 +178,45 @@ def test_dropout_drops_at_rate_p_and_keeps_the_mean():
     assert dropout(x, 0.01, training=False) is x
 
 
+def test_dropout_covers_the_whole_tensor_up_to_its_last_entry():
+    """The Geometric gaps are drawn in a fixed number; they must still reach the end of the tensor, so the
+    last entries are dropped at rate p like the first (a shortfall would leave the tail undropped)."""
+    from sb3_tdmpc_pc2.layers import _sparse_keep_multiplier
+
+    th.manual_seed(10)
+    n, p, calls = 20_000, 0.05, 200
+    dropped = th.stack([_sparse_keep_multiplier(n, p, th.float32, th.device("cpu")) == 0 for _ in range(calls)])
+    tail = dropped[:, -200:].float().mean().item()  # 40,000 entries at the very end
+    head = dropped[:, :200].float().mean().item()
+    sigma = (p * (1 - p) / (200 * calls)) ** 0.5
+    assert abs(tail - p) < 5 * sigma and abs(head - p) < 5 * sigma
+    assert dropped[:, -1].any()  # the last entry itself is reachable
+    # Counts per call are Binomial(n, p): mean n p, variance n p (1 - p).
+    counts = dropped.sum(1).float()
+    assert abs(counts.mean().item() - n * p) < 5 * (n * p * (1 - p) / calls) ** 0.5
+    assert 0.7 < counts.var().item() / (n * p * (1 - p)) < 1.3
+
+
+def test_losses_trace_as_one_graph_each_with_dropout_on(world_model):
+    """Dropout draws its gaps with static shapes, so torch.compile sees each loss as one graph: a break at
+    every dropout call (as the earlier data-dependent version had) splits the update into ~20 graphs."""
+    from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
+    from sb3_tdmpc_pc2.math import RunningScale
+
+    world_model.train()
+    assert world_model.q_ensemble.dropout > 0
+    obs, actions = th.randn(4, 8, 7), th.rand(3, 8, 3) * 2 - 1
+    rewards, terminated = th.randn(3, 8, 1), th.zeros(3, 8, 1)
+    th._dynamo.reset()
+    explanation = th._dynamo.explain(world_model_loss)(world_model, obs, actions, rewards, terminated, 0.99)
+    assert explanation.graph_break_count == 0, explanation.break_reasons
+    latents = world_model_loss(world_model, obs, actions, rewards, terminated, 0.99).latents.detach()
+    plan_mean, plan_std = th.rand(3, 8, 3) * 2 - 1, th.rand(3, 8, 3) + 0.05
+    explanation = th._dynamo.explain(policy_loss)(world_model, latents, plan_mean, plan_std, RunningScale(tau=0.5))
+    th._dynamo.reset()
+    assert explanation.graph_break_count == 0, explanation.break_reasons
+
+
 @pytest.mark.slow
 def test_compiled_plan_and_losses_equal_eager():
     """The real torch.compile path (a C++ compiler is needed; skipped without one): same draws, same values."""
