@@ -20,6 +20,7 @@ import json
 import os
 import platform
 import resource
+import shlex
 import statistics
 import subprocess
 import sys
@@ -672,7 +673,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(json.dumps(child))
         return child
     results = run(args)
-    command = "python -m sb3_tdmpc_pc2.benchmark " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m sb3_tdmpc_pc2.benchmark " + shlex.join(sys.argv[1:] if argv is None else argv)
     results["command"] = command.strip()
     if args.markdown:
         write_markdown(args.markdown, results, results["command"])

@@ -75,7 +75,7 @@ def tiny_preset(monkeypatch):
 def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
     md = tmp_path / "BENCHMARKS.md"
     md.write_text("# Benchmarks\n\n## DMControl wrapper overhead\n\nkept\n")
-    results = benchmark.main([*TINY_ARGS, "--skip-learn", "--markdown", str(md)])
+    results = benchmark.main([*TINY_ARGS, "--skip-learn", "--machine", "two-core VM, quiet", "--markdown", str(md)])
     last = capsys.readouterr().out.strip().splitlines()[-1]
     data = json.loads(last)
     assert data == json.loads(json.dumps(results, sort_keys=True))
@@ -89,6 +89,7 @@ def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
     assert data["buffer_1m_within_1p4gb"]["6x2"]
     text = md.read_text()
     assert text.index(benchmark.SECTION_TITLE) < text.index("## DMControl wrapper overhead") and "kept" in text
+    assert "--machine 'two-core VM, quiet'" in text  # the command line can be pasted back into a shell
     benchmark.write_markdown(str(md), results, "again")  # regenerates in place, once
     text = md.read_text()
     assert text.count(benchmark.MARK_START) == 1 and "again" in text and "kept" in text
