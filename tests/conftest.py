@@ -21,6 +21,26 @@ def tiny_kwargs():
     )
 
 
+@pytest.fixture
+def make_world_model():
+    """``make_world_model(obs_dim, action_dim, latent_dim)``: a small WorldModel (seed 0, 3 Q heads) whose Q heads
+    are non-zero, so that Q depends on the action."""
+    import torch as th
+
+    from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
+
+    def make(obs_dim: int, action_dim: int, latent_dim: int = 16) -> WorldModel:
+        th.manual_seed(0)
+        size = resolve_model_size(1, latent_dim=latent_dim, mlp_dim=32, enc_dim=32, num_q=3)
+        model = WorldModel(obs_dim, action_dim, size)
+        with th.no_grad():
+            for weight in model.q_ensemble.weights:
+                weight.normal_(0, 0.3)
+        return model
+
+    return make
+
+
 def pytest_configure(config):
     # Tiny test models run fastest single-threaded, and 2-core CI machines oversubscribe otherwise.
     import torch

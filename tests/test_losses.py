@@ -8,20 +8,13 @@ import torch as th
 
 from sb3_tdmpc_pc2.losses import D_MAX, policy_loss, prior_log_likelihood, td_targets, world_model_loss
 from sb3_tdmpc_pc2.math import RunningScale
-from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
 
 H, B, OBS, ACT = 2, 5, 4, 3
 
 
 @pytest.fixture
-def world_model():
-    th.manual_seed(0)
-    model = WorldModel(OBS, ACT, resolve_model_size(1, latent_dim=16, mlp_dim=32, enc_dim=32, num_q=3))
-    # Non-zero Q heads, so Q depends on the action.
-    with th.no_grad():
-        for weight in model.q_ensemble.weights:
-            weight.normal_(0, 0.3)
-    return model
+def world_model(make_world_model):
+    return make_world_model(OBS, ACT, 16)
 
 
 @pytest.fixture

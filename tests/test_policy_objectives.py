@@ -31,13 +31,8 @@ TINY = dict(
 
 
 @pytest.fixture
-def world_model():
-    th.manual_seed(0)
-    model = WorldModel(OBS, ACT, resolve_model_size(1, latent_dim=LATENT, mlp_dim=32, enc_dim=32, num_q=3))
-    with th.no_grad():  # non-zero Q heads, so Q depends on the action
-        for weight in model.q_ensemble.weights:
-            weight.normal_(0, 0.3)
-    return model
+def world_model(make_world_model):
+    return make_world_model(OBS, ACT, LATENT)
 
 
 @pytest.fixture
