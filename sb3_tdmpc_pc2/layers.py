@@ -70,7 +70,7 @@ def _sparse_keep_multiplier(n: int, p: float, dtype: th.dtype, device: th.device
     gaps = th.empty(count, dtype=th.float64, device=device).geometric_(p)  # integer sums exact to 2^53
     positions = gaps.cumsum(0).sub(1.0).clamp(max=float(n)).long()
     keep = th.full((n + 1,), 1.0 / (1.0 - p), dtype=dtype, device=device)
-    return keep.index_fill(0, positions, 0.0)[:n]
+    return keep.index_fill_(0, positions, 0.0)[:n]
 
 
 def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
