@@ -7,7 +7,7 @@ import os
 import pathlib
 import tempfile
 import warnings
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from copy import deepcopy
 from typing import Any, ClassVar, TypeVar
 
@@ -43,6 +43,7 @@ from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
 from sb3_tdmpc_pc2.presets import accepts_preset
 from sb3_tdmpc_pc2.progress import BurstProgress
+from sb3_tdmpc_pc2.train_step import AdamGroup, adam_groups, fused_adam_supported, gradient_step, refresh_learning_rates
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
 
@@ -388,7 +389,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self._reset_rollout_state()
 
     def _use_compiled(self, enabled: bool) -> None:
-        """Run the plan and both losses compiled (``torch.compile``, eager fallback) or eagerly."""
+        """Run the plan and the update compiled (``torch.compile``, eager fallback) or eagerly.
+
+        Compiled, the whole update (both losses, gradients, clipping, both Adam steps, the target update)
+        is one graph (:mod:`sb3_tdmpc_pc2.train_step`) where the optimisers are plain Adams; otherwise
+        each loss is compiled alone and autograd and ``torch.optim`` run between them.
+        """
         objective = {
             "tdmpcpc2": policy_loss,
             "tdmpc2": tdmpc2_policy_loss,
@@ -397,8 +403,18 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "bc": likelihood_policy_loss,
             "awac": awac_policy_loss,
         }[self.policy_objective]
-        self._world_model_loss = maybe_compile(world_model_loss, enabled, self.device)
-        self._policy_loss = maybe_compile(objective, enabled, self.device)
+        self._objective = objective
+        fused = enabled and all(
+            fused_adam_supported(opt) for opt in (self.policy.model_optimizer, self.policy.pi_optimizer)
+        )
+        self._world_model_loss = maybe_compile(world_model_loss, enabled and not fused, self.device)
+        self._policy_loss = maybe_compile(objective, enabled and not fused, self.device)
+        self._fused_step = (
+            maybe_compile(self._fused_update, True, self.device, trace_autograd=True, guard_key=self._update_guard_key)
+            if fused
+            else None
+        )
+        self._adam_groups: tuple[list[AdamGroup], list[AdamGroup]] | None = None
         self.policy.use_compiled(enabled)
         self._compiled = enabled
 
@@ -599,32 +615,35 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def _update(self, batch_size: int) -> dict[str, th.Tensor]:
         """One world-model step, one constrained policy step and the target update."""
         data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+        if self._fused_step is not None:
+            model_groups, pi_groups = self._current_adam_groups()
+            with th.no_grad():
+                return self._fused_step(data, model_groups, pi_groups)
         world_model, policy = self.policy.world_model, self.policy
 
-        wm = self._world_model_loss(
-            world_model,
-            data.observations,
-            data.actions,
-            data.rewards,
-            data.terminated,
-            self.gamma,
-            rho=self.rho,
-            consistency_coef=self.consistency_coef,
-            reward_coef=self.reward_coef,
-            value_coef=self.value_coef,
-        )
+        wm = self._world_model_loss(world_model, *self._world_model_loss_args(data))
         policy.model_optimizer.zero_grad(set_to_none=True)
         wm.total.backward()
         model_params = [p for group in policy.model_optimizer.param_groups for p in group["params"]]
         grad_norm = th.nn.utils.clip_grad_norm_(model_params, self.grad_clip_norm)
         policy.model_optimizer.step()
 
-        pi = self._policy_objective_loss(wm.latents.detach(), data)
+        pi = self._policy_objective_loss(wm.latents.detach(), data, self._policy_loss)
         policy.pi_optimizer.zero_grad(set_to_none=True)
         pi.total.backward()
         pi_grad_norm = th.nn.utils.clip_grad_norm_(world_model.pi.parameters(), self.grad_clip_norm)
         policy.pi_optimizer.step()
         world_model.soft_update_target(self.tau)
+        return self._update_stats(wm, grad_norm, pi, pi_grad_norm)
+
+    def _world_model_loss_args(self, data: TrajectorySamples) -> tuple[Any, ...]:
+        return (
+            data.observations, data.actions, data.rewards, data.terminated, self.gamma,
+            self.rho, self.consistency_coef, self.reward_coef, self.value_coef,
+        )
+
+    @staticmethod
+    def _update_stats(wm: Any, grad_norm: th.Tensor, pi: PolicyLoss, pi_grad_norm: th.Tensor) -> dict[str, th.Tensor]:
         return {
             "consistency_loss": wm.consistency,
             "reward_loss": wm.reward,
@@ -641,29 +660,84 @@ class TDMPCPC2(OffPolicyAlgorithm):
             **(pi.stats or {}),
         }
 
-    def _policy_objective_loss(self, latents: th.Tensor, data: TrajectorySamples) -> PolicyLoss:
-        """The loss of the selected ``policy_objective`` on the detached rollout latents of ``data``."""
+    def _current_adam_groups(self) -> tuple[list[AdamGroup], list[AdamGroup]]:
+        """The optimisers' groups and state for the fused update, rebuilt when the optimisers' state was
+        replaced (``load``, ``set_parameters``) and refreshed with the scheduled learning rates."""
+        model_opt, pi_opt = self.policy.model_optimizer, self.policy.pi_optimizer
+        groups = self._adam_groups
+        if groups is None or any(
+            not group_list or not opt.state.get(group_list[0].params[0]) or
+            opt.state[group_list[0].params[0]].get("exp_avg") is not group_list[0].exp_avgs[0]
+            for opt, group_list in zip((model_opt, pi_opt), groups)
+        ):
+            groups = self._adam_groups = (adam_groups(model_opt), adam_groups(pi_opt))
+        refresh_learning_rates(model_opt, groups[0])
+        refresh_learning_rates(pi_opt, groups[1])
+        return groups
+
+    def _update_guard_key(
+        self, data: TrajectorySamples, model_groups: list[AdamGroup], pi_groups: list[AdamGroup]
+    ) -> tuple[Any, ...]:
+        """What the compiled :meth:`_fused_update` assumes besides tensor values (see ``maybe_compile``)."""
+        world_model = self.policy.world_model
+        hyperparameters = (
+            self.gamma, self.rho, self.consistency_coef, self.reward_coef, self.value_coef, self.grad_clip_norm,
+            self.tau, self.policy_objective, self.entropy_coef, self.prior_coef, self.scale_threshold, self.min_std,
+            self.awac_lambda,
+        )
+        modes = (world_model.training, world_model.q_ensemble.training, world_model.target_q_ensemble.training)
+        shapes = tuple((t.shape, t.dtype, t.device) for t in data)
+        return (id(self.policy), id(world_model), id(model_groups), id(pi_groups), hyperparameters, modes, shapes)
+
+    def _fused_update(
+        self, data: TrajectorySamples, model_groups: list[AdamGroup], pi_groups: list[AdamGroup]
+    ) -> dict[str, th.Tensor]:
+        """:meth:`_update` as one traceable function: the same losses, draws and Adam arithmetic."""
+        world_model = self.policy.world_model
+        args = self._world_model_loss_args(data)
+
+        def model_loss() -> tuple[th.Tensor, Any]:
+            wm = world_model_loss(world_model, *args)
+            return wm.total, wm
+
+        wm, grad_norm = gradient_step(model_loss, model_groups, self.grad_clip_norm)
+        latents = wm.latents.detach()
+
+        def pi_loss() -> tuple[th.Tensor, PolicyLoss]:
+            pi = self._policy_objective_loss(latents, data, self._objective)
+            return pi.total, pi
+
+        pi, pi_grad_norm = gradient_step(pi_loss, pi_groups, self.grad_clip_norm)
+        world_model.soft_update_target(self.tau)
+        stats = self._update_stats(wm, grad_norm, pi, pi_grad_norm)
+        return {key: value.detach() for key, value in stats.items()}
+
+    def _policy_objective_loss(
+        self, latents: th.Tensor, data: TrajectorySamples, loss_fn: Callable[..., PolicyLoss]
+    ) -> PolicyLoss:
+        """The loss of the selected ``policy_objective`` (computed by ``loss_fn``) on the detached rollout
+        latents of ``data``."""
         world_model, scale, objective = self.policy.world_model, self.policy.scale, self.policy_objective
         if objective == "tdmpcpc2":
-            return self._policy_loss(
+            return loss_fn(
                 world_model, latents, data.plan_mean, data.plan_std, scale, rho=self.rho,
                 entropy_coef=self.entropy_coef, prior_coef=self.prior_coef, scale_threshold=self.scale_threshold,
                 min_std=self.min_std,
             )
         if objective == "tdmpc2":
-            return self._policy_loss(world_model, latents, scale, rho=self.rho, entropy_coef=self.entropy_coef)
+            return loss_fn(world_model, latents, scale, rho=self.rho, entropy_coef=self.entropy_coef)
         if objective in ("tdmpc_bc", "tdmpc_bc_mean"):
             targets = data.actions if objective == "tdmpc_bc" else data.plan_mean
-            return self._policy_loss(
+            return loss_fn(
                 world_model, latents, targets, scale, rho=self.rho, entropy_coef=self.entropy_coef,
                 prior_coef=self.prior_coef,
             )
         if objective == "bc":
-            return self._policy_loss(
+            return loss_fn(
                 world_model, latents, data.plan_mean, data.plan_std, scale, self.policy.log_prob_scale,
                 rho=self.rho, min_std=self.min_std,
             )
-        return self._policy_loss(world_model, latents, data.actions, scale, rho=self.rho, awac_lambda=self.awac_lambda)
+        return loss_fn(world_model, latents, data.actions, scale, rho=self.rho, awac_lambda=self.awac_lambda)
 
     def dump_logs(self) -> None:
         if self._plan_std_log:
@@ -714,6 +788,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_compiled",
             "_world_model_loss",
             "_policy_loss",
+            "_objective",
+            "_fused_step",
+            "_adam_groups",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -9,15 +9,18 @@ time. ``rm -rf /tmp/torchinductor_$USER`` clears them.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import shutil
 import warnings
+from collections.abc import Hashable
 from typing import Any, Callable, TypeVar
 
 import torch as th
 
 F = TypeVar("F", bound=Callable[..., Any])
+_NO_KEY: Hashable = object()  #: no guard key: Dynamo checks its guards at every call
 
 
 def cxx_compiler_available() -> bool:
@@ -41,9 +44,24 @@ def compile_options(device: th.device | str | None) -> dict[str, Any]:
     return options
 
 
-def maybe_compile(fn: F, enabled: bool, device: th.device | str | None = None) -> F:
+def maybe_compile(
+    fn: F,
+    enabled: bool,
+    device: th.device | str | None = None,
+    trace_autograd: bool = False,
+    guard_key: Callable[..., Hashable] | None = None,
+) -> F:
     """``torch.compile(fn)`` when ``enabled``; if compiling or running the compiled function fails
     (no C++ compiler, an unsupported backend, ...), warn once and run ``fn`` eagerly from then on.
+
+    ``trace_autograd``: trace ``torch.autograd.grad`` calls into the graph (Dynamo's
+    ``trace_autograd_ops``) instead of breaking the graph at them, so that a whole update is one graph.
+
+    ``guard_key(*args, **kwargs)``: a cheap, hashable summary of everything the compiled graph assumes
+    of its inputs (shapes, modes, hyperparameters, the objects whose tensors it reads). While it equals
+    the key of the previous call, Dynamo's own guards (hundreds of tensor checks for a whole update, a
+    tenth of a small model's step) are skipped (``skip_guard_eval_unsafe``); a new key runs them, and
+    recompiles if they fail.
 
     Shapes are static (``dynamic=False``): each new batch shape compiles once more, and after
     ``torch._dynamo.config.recompile_limit`` (8) shapes or model instances the function runs eagerly
@@ -52,13 +70,23 @@ def maybe_compile(fn: F, enabled: bool, device: th.device | str | None = None) -
     if not enabled:
         return fn
     current: list[Callable[..., Any]] = [th.compile(fn, dynamic=False, options=compile_options(device))]
+    last_key: list[Hashable] = [_NO_KEY]
 
     @functools.wraps(fn)
     def call(*args: Any, **kwargs: Any) -> Any:
         if current[0] is fn:
             return fn(*args, **kwargs)
+        key = guard_key(*args, **kwargs) if guard_key is not None else _NO_KEY
+        trusted = key is not _NO_KEY and key == last_key[0]
         try:
-            return current[0](*args, **kwargs)
+            with contextlib.ExitStack() as stack:
+                if trace_autograd:
+                    stack.enter_context(th._dynamo.config.patch(trace_autograd_ops=True))
+                if trusted:
+                    stack.enter_context(th.compiler.set_stance(skip_guard_eval_unsafe=True))
+                result = current[0](*args, **kwargs)
+            last_key[0] = key
+            return result
         except Exception as error:  # noqa: BLE001 - any compiler failure falls back to eager
             warnings.warn(f"torch.compile of {fn.__name__} failed ({error!r}); running it eagerly.", stacklevel=2)
             current[0] = fn

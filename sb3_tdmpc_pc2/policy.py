@@ -14,7 +14,7 @@ from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_tdmpc_pc2.math import RunningScale
 from sb3_tdmpc_pc2.compile import maybe_compile
-from sb3_tdmpc_pc2.planner import PlannerConfig, PlanResult, plan
+from sb3_tdmpc_pc2.planner import PlannerConfig, plan
 from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
 
 
@@ -35,6 +35,39 @@ def _adam_kwargs(device: th.device) -> dict[str, Any]:
         return {"fused": True}
     except (RuntimeError, TypeError):
         return {"foreach": True}
+
+
+@th.no_grad()
+def planned_action(
+    world_model: WorldModel,
+    obs: th.Tensor,
+    warm_start: th.Tensor,
+    keep: th.Tensor | None,
+    config: PlannerConfig,
+    sample: bool,
+) -> Act:
+    """One MPPI decision for observations ``obs``: encoding, the warm start masked by ``keep`` (0 at an
+    episode start), the plan, and with ``sample`` the action drawn from the planner's Gaussian (clipped).
+    One compiled graph when compiled."""
+    z = world_model.encode(obs)
+    if keep is not None:
+        warm_start = warm_start * keep
+    result = plan(world_model, z, warm_start, config)
+    action = result.action
+    if sample:
+        action = (action + result.std * th.randn_like(action)).clamp_(-1.0, 1.0)
+    return Act(action, result.action, result.std, result.mean)
+
+
+def _plan_guard_key(
+    world_model: WorldModel, obs: th.Tensor, warm_start: th.Tensor, keep: th.Tensor | None, config: PlannerConfig,
+    sample: bool,
+) -> tuple[Any, ...]:
+    """What the compiled :func:`planned_action` assumes: the model object and mode, shapes, dtypes, settings."""
+    return (
+        id(world_model), world_model.training, world_model.q_ensemble.training, obs.shape, obs.dtype, obs.device,
+        warm_start.shape, warm_start.dtype, None if keep is None else keep.shape, config, sample,
+    )
 
 
 class TDMPCPolicy(BasePolicy):
@@ -121,7 +154,7 @@ class TDMPCPolicy(BasePolicy):
         if compile not in (True, False, "auto"):
             raise ValueError(f"compile must be True, False or 'auto', got {compile!r}.")
         self.compile = compile
-        self._plan_fn: Callable[..., PlanResult] | None = None  # built at the first plan, on the final device
+        self._plan_fn: Callable[..., Act] | None = None  # built at the first plan, on the final device
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -174,10 +207,21 @@ class TDMPCPolicy(BasePolicy):
         return data
 
     def set_training_mode(self, mode: bool) -> None:
-        # nn.Module.train walks every submodule, and acting calls this at every step; only the Q
-        # ensemble (dropout) behaves differently in training mode.
-        if mode != self.training or mode != self.world_model.q_ensemble.training:
-            super().set_training_mode(mode)
+        """``train(mode)`` on every module but the target Q ensemble (never in training mode).
+
+        Collection switches modes twice per step (update, then plan); ``nn.Module.train`` walks the module
+        tree through ``__setattr__`` each time (~0.4 ms for the small model), so the flags are set directly
+        on a list of the modules made once.
+        """
+        if mode == self.training and mode == self.world_model.q_ensemble.training:
+            return
+        modules = self.__dict__.get("_mode_modules")
+        if modules is None or modules[0] is not self.world_model:
+            target = set(self.world_model.target_q_ensemble.modules())
+            modules = (self.world_model, [(m, m not in target) for m in self.modules()])
+            self.__dict__["_mode_modules"] = modules
+        for module, follows in modules[1]:
+            module.__dict__["training"] = mode and follows
 
     @property
     def horizon(self) -> int:
@@ -202,30 +246,30 @@ class TDMPCPolicy(BasePolicy):
         """
         self.set_training_mode(False)  # no dropout while acting
         n_envs, action_dim = obs.shape[0], self.action_space.shape[0]
-        z = self.world_model.encode(obs.float())
+        obs = obs.float()
         if not (self.use_planner if use_planner is None else use_planner):
-            out = self.world_model.policy(z)
+            out = self.world_model.policy(self.world_model.encode(obs))
             action = out.mean_action if deterministic else out.action
-            zeros = z.new_zeros(n_envs, self.horizon, action_dim)
+            zeros = obs.new_zeros(n_envs, self.horizon, action_dim)
             return Act(action, out.mean_action, out.log_std.exp(), zeros)
+        keep = None
         if warm_start is None or warm_start.shape != (n_envs, self.horizon, action_dim):
-            warm_start = z.new_zeros(n_envs, self.horizon, action_dim)
-        elif episode_start is not None:
-            keep = 1.0 - th.as_tensor(episode_start, dtype=z.dtype, device=z.device).reshape(n_envs, 1, 1)
-            warm_start = warm_start.to(z) * keep
+            warm_start = obs.new_zeros(n_envs, self.horizon, action_dim)
+        else:
+            warm_start = warm_start.to(obs)
+            if episode_start is not None:
+                keep = 1.0 - th.as_tensor(episode_start, dtype=obs.dtype, device=obs.device).reshape(n_envs, 1, 1)
         if self._plan_fn is None:
             self.use_compiled(self.compile is True)
+        assert self._plan_fn is not None
         if deterministic:
             with self._fixed_rng():
-                result = self._plan_fn(self.world_model, z, warm_start, self.planner)
-            return Act(result.action, result.action, result.std, result.mean)
-        result = self._plan_fn(self.world_model, z, warm_start, self.planner)
-        action = (result.action + result.std * th.randn_like(result.action)).clamp_(-1.0, 1.0)
-        return Act(action, result.action, result.std, result.mean)
+                return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner, False)
+        return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner, True)
 
     def use_compiled(self, enabled: bool) -> None:
         """Plan with the compiled MPPI step (``torch.compile``, eager fallback) or the eager one."""
-        self._plan_fn = maybe_compile(plan, enabled, self.device)
+        self._plan_fn = maybe_compile(planned_action, enabled, self.device, guard_key=_plan_guard_key)
 
     @contextlib.contextmanager
     def _fixed_rng(self) -> Iterator[None]:

@@ -218,14 +218,14 @@ def test_losses_trace_as_one_graph_each_with_dropout_on(world_model):
 
 
 @pytest.mark.slow
-def test_compiled_plan_and_losses_equal_eager():
-    """The real torch.compile path (a C++ compiler is needed; skipped without one): same draws, same values."""
+def test_compiled_losses_equal_eager():
+    """The losses compiled alone (the update where the optimisers are not plain Adams; the fused update and
+    the compiled decision are checked in test_train_step.py). A C++ compiler is needed; skipped without one."""
     import shutil
 
     from sb3_tdmpc_pc2.compile import maybe_compile
     from sb3_tdmpc_pc2.losses import policy_loss, world_model_loss
     from sb3_tdmpc_pc2.math import RunningScale
-    from sb3_tdmpc_pc2.planner import PlannerConfig, plan
 
     if shutil.which("g++") is None and shutil.which("c++") is None:
         pytest.skip("no C++ compiler for Inductor")
@@ -234,18 +234,6 @@ def test_compiled_plan_and_losses_equal_eager():
     with th.no_grad():
         for weight in model.q_ensemble.weights:
             weight.normal_(0, 0.3)
-    config = PlannerConfig(num_samples=32, num_elites=4, num_pi_trajs=2, iterations=2)
-    z, warm = model.encode(th.randn(2, 5)), th.rand(2, 3, 2) * 2 - 1
-    model.eval()
-    th.manual_seed(1)
-    eager = plan(model, z, warm, config)
-    th.manual_seed(1)
-    compiled_plan = maybe_compile(plan, True)
-    compiled = compiled_plan(model, z, warm, config)
-    assert not compiled_plan.fell_back
-    for a, b in zip(eager, compiled):
-        th.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
-
     model.train()  # dropout on: its draws must match too
     obs, actions = th.randn(4, 8, 5), th.rand(3, 8, 2) * 2 - 1
     rewards, terminated = th.randn(3, 8, 1), th.zeros(3, 8, 1)

@@ -229,7 +229,7 @@ def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
 
     compiled = []
 
-    def fake_compile(fn, enabled, device=None):
+    def fake_compile(fn, enabled, device=None, **options):
         compiled.append((fn.__name__, enabled))
         return fn
 
@@ -246,7 +246,8 @@ def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
     compiled.clear()
     model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS)
     assert model._compiled
-    assert {name for name, enabled in compiled if enabled} == {"world_model_loss", "policy_loss", "plan"}
+    # the whole update as one function, and the whole decision (encode, plan, sample)
+    assert {name for name, enabled in compiled if enabled} == {"_fused_update", "planned_action"}
     forced = TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile=False))
     forced._setup_learn(10 * algorithm_module.AUTO_COMPILE_MIN_STEPS)
     assert not forced._compiled
