@@ -324,6 +324,34 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 "Use state observations, or wrap the env in gymnasium.wrappers.FlattenObservation."
             )
 
+    def _check_batch_fits(self) -> None:
+        """Refuse a ``batch_size`` that the replay buffer can never hold, for the current ``n_envs``.
+
+        A batch of windows needs ``horizon + ceil(batch_size / n_envs)`` steps in each env's stream (see
+        :meth:`_replay_buffer_ready`); each stream keeps ``buffer_size // n_envs`` steps. When that is fewer,
+        updates would wait forever and nothing would be learned.
+
+        :raises ValueError: naming both numbers and the ``buffer_size`` (or ``batch_size``) that would fit
+        """
+        if getattr(self, "replay_buffer", None) is None:
+            return  # not set up yet (``_init_setup_model=False``): checked by ``_setup_model``
+        n_envs, horizon = self.n_envs, self.horizon
+        needed = horizon + -(-self.batch_size // n_envs)
+        capacity = self.replay_buffer.buffer_size  # steps per env
+        if capacity >= needed:
+            return
+        per_env = f" per env (n_envs={n_envs})" if n_envs > 1 else ""
+        fixes = [f"buffer_size >= {n_envs * needed}"]
+        if capacity > horizon:
+            fixes.append(f"batch_size <= {n_envs * (capacity - horizon)}")
+        if n_envs > 1:
+            fixes.append("fewer envs")
+        raise ValueError(
+            f"The replay buffer can never hold a batch: batch_size={self.batch_size} needs {needed} steps{per_env} "
+            f"(horizon {horizon} + batch_size / n_envs), but buffer_size={self.buffer_size} keeps {capacity}{per_env}, "
+            f"so no update would ever run. Use {' or '.join(fixes)}."
+        )
+
     @staticmethod
     def _episode_length(env: VecEnv, need: bool) -> int | None:
         """The time limit of the env: its spec, a TimeLimit wrapper, or the env's own ``episode_length``."""
@@ -370,6 +398,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             episodic=self.episodic,
             **self.replay_buffer_kwargs,
         )
+        self._check_batch_fits()
         policy_kwargs = {"model_size": self.model_size, **self.policy_kwargs}
         self.policy = self.policy_class(
             self.observation_space,
@@ -758,6 +787,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             if "spaces do not match" not in str(error):
                 raise
             raise _space_mismatch("this model", self.observation_space, self.action_space, env) from error
+        self._check_batch_fits()
 
 
 class TDMPC2(TDMPCPC2):

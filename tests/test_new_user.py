@@ -174,3 +174,23 @@ def test_readme_paths_resolve_in_a_clone():
              if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
     assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
     assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
+
+
+# ---------------------------------------------------------------------------------------------- issue 20
+def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
+    # The issue's call: 300 steps of buffer for windows of 3 + 512 steps; it used to learn 600 steps with 0 updates.
+    message = (r"batch_size=512 needs 515 steps \(horizon 3 \+ batch_size / n_envs\), but buffer_size=300 keeps 300, "
+               r"so no update would ever run\. Use buffer_size >= 515 or batch_size <= 297\.")
+    with pytest.raises(ValueError, match=message):
+        TDMPCPC2("Pendulum-v1", preset="cpu-demo", buffer_size=300, batch_size=512, learning_starts=200, pretrain_steps=5)
+    # Fits with one env, not with 8: each env's stream keeps buffer_size // n_envs steps.
+    kwargs = {**tiny_kwargs, "buffer_size": 30}  # batch_size 16, horizon 3
+    TDMPCPC2("Pendulum-v1", **kwargs).save(tmp_path / "m")
+    eight = (r"batch_size=16 needs 5 steps per env \(n_envs=8\) .* but buffer_size=30 keeps 4 per env \(n_envs=8\), .* "
+             r"Use buffer_size >= 40 or batch_size <= 8 or fewer envs\.")
+    with pytest.raises(ValueError, match=eight):
+        TDMPCPC2.load(tmp_path / "m.zip", env=make_vec_env("Pendulum-v1", n_envs=8))
+    model = TDMPCPC2.load(tmp_path / "m.zip")
+    model.batch_size = 64  # changed after construction (set_env keeps n_envs): refused when the env is set
+    with pytest.raises(ValueError, match=r"batch_size=64 needs 67 steps .* Use buffer_size >= 67 or batch_size <= 27\."):
+        model.set_env(make_vec_env("Pendulum-v1"))
