@@ -194,3 +194,36 @@ def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
     model.batch_size = 64  # changed after construction (set_env keeps n_envs): refused when the env is set
     with pytest.raises(ValueError, match=r"batch_size=64 needs 67 steps .* Use buffer_size >= 67 or batch_size <= 27\."):
         model.set_env(make_vec_env("Pendulum-v1"))
+
+
+def _headless_child_env() -> dict[str, str]:
+    """This process's environment without a display and without ``MUJOCO_GL``, as on a fresh headless machine."""
+    unset = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")
+    return {key: value for key, value in os.environ.items() if key not in unset}
+
+
+def test_h1hand_renders_headless_in_a_fresh_process():
+    """Without ``MUJOCO_GL`` h1hand picks EGL (else OSMesa) itself, as DMC does; it used to need a DMC env first."""
+    import ctypes.util
+
+    if not (ctypes.util.find_library("EGL") or ctypes.util.find_library("OSMesa")):
+        pytest.skip("neither libEGL nor libOSMesa is installed (apt libegl1 or libosmesa6)")
+    code = ("import os, sys, gymnasium as gym, envs\n"
+            "env = gym.make('h1hand-run', render_mode='rgb_array', width=64, height=48)\n"
+            "env.reset(seed=0)\n"
+            "frame = env.render()\n"
+            "print(frame.shape, frame.std() > 0, os.environ['MUJOCO_GL'], 'dm_control' in sys.modules)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                            env=_headless_child_env())
+    assert result.returncode == 0, result.stderr[-2000:]
+    shape, varied, backend, dm_control = result.stdout.strip().rsplit(" ", 3)
+    assert (shape, varied, dm_control) == ("(48, 64, 3)", "True", "False") and backend in ("egl", "osmesa")
+
+    # mujoco imported first chose GLFW (a display): a clear error with the fix, not mujoco's FatalError.
+    code = "import mujoco\n" + code
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                            env=_headless_child_env())
+    assert result.returncode != 0
+    assert result.stderr.strip().splitlines()[-1].startswith(
+        "RuntimeError: mujoco was imported before a headless OpenGL backend was chosen"), result.stderr[-2000:]
+    assert "Set MUJOCO_GL=egl (or osmesa) before Python starts" in result.stderr

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs._renderers import release_at_exit
-from envs.dmc._gl import configure_headless_gl
+from envs._gl import configure_headless_gl
 from envs.dmc.tasks import resolve
 
 configure_headless_gl()

@@ -5,13 +5,18 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from envs._renderers import release_at_exit
-from envs.h1hand.scenes import build_model, keyframe_qpos
-from envs.h1hand.tasks import TASKS
+from envs._gl import check_mujoco_gl, configure_headless_gl
+
+configure_headless_gl()
+
+import mujoco  # noqa: E402  (MUJOCO_GL must be set before mujoco is imported)
+
+from envs._renderers import release_at_exit  # noqa: E402
+from envs.h1hand.scenes import build_model, keyframe_qpos  # noqa: E402
+from envs.h1hand.tasks import TASKS  # noqa: E402
 
 IMPLEMENTATION = "sb3_tdmpc_pc2"
 
@@ -124,6 +129,7 @@ class H1HandEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
+            check_mujoco_gl()
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
             release_at_exit(self)
         self._renderer.update_scene(self.data, camera="track")
