@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_v
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.compile import cxx_compiler_available, maybe_compile
+from sb3_tdmpc_pc2.keywords import UnknownKeywordError, checks_keywords, keyword_names
 from sb3_tdmpc_pc2.losses import (
     PolicyLoss,
     awac_policy_loss,
@@ -166,6 +167,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
     policy: TDMPCPolicy
     replay_buffer: PlannerReplayBuffer
 
+    @checks_keywords(policy_kwargs=TDMPCPolicy)
     @accepts_preset
     def __init__(
         self,
@@ -767,6 +769,10 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     @classmethod
     def load(cls, path, env: GymEnv | None = None, **kwargs):  # type: ignore[override]
+        """Load a model as SB3 does; keywords other than the constructor's and SB3's ``load`` ones are refused."""
+        valid = {*keyword_names(TDMPCPC2.__init__), "custom_objects", "print_system_info", "force_reset"}
+        if unknown := [key for key in kwargs if key not in valid]:
+            raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
         try:
             model = super().load(path, env=env, **kwargs)
         except ValueError as error:

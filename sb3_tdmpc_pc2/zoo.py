@@ -30,6 +30,7 @@ import optuna
 
 import envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.keywords import UnknownKeywordError
 
 def _config_dir() -> Path:
     """``SB3_TDMPC_ZOO_CONFIGS`` if set, else the checkout's ``zoo_configs/``, else the copy that
@@ -174,8 +175,23 @@ def main(argv: Sequence[str] | None = None) -> None:
     sys.argv = [f"{Path(sys.argv[0]).name} {script}", *args]
     try:
         run()
+    except UnknownKeywordError as error:  # a misspelt config key: the message, not rl-zoo3's long traceback
+        raise SystemExit(f"zoo: error: {error} Fix the key in {_hyperparameter_sources(args)}.") from error
     finally:
         sys.argv = saved_argv
+
+
+def _hyperparameter_sources(args: Sequence[str]) -> str:
+    """Where rl-zoo3 read the hyperparameters of ``args`` from: the config file's entry, and ``--hyperparams``."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--env", default="?")
+    parser.add_argument("-conf", "--conf-file", default=None)
+    parser.add_argument("-params", "--hyperparams", nargs="+", default=None)
+    known = parser.parse_known_args(list(args))[0]
+    sources = [f"the {known.env} entry of {known.conf_file}"] if known.conf_file else []
+    if known.hyperparams:
+        sources.append("--hyperparams")
+    return " or ".join(sources) or "the hyperparameters"
 
 
 if __name__ == "__main__":

@@ -227,3 +227,23 @@ def test_h1hand_renders_headless_in_a_fresh_process():
     assert result.stderr.strip().splitlines()[-1].startswith(
         "RuntimeError: mujoco was imported before a headless OpenGL backend was chosen"), result.stderr[-2000:]
     assert "Set MUJOCO_GL=egl (or osmesa) before Python starts" in result.stderr
+
+
+def test_unknown_keywords_name_the_class_and_the_closest_names(tmp_path, tiny_kwargs):
+    from sb3_tdmpc_pc2.keywords import UnknownKeywordError
+
+    with pytest.raises(TypeError, match=r"^TDMPCPC2 got an unknown keyword 'horizn'\. Did you mean 'horizon'\?$"):
+        TDMPCPC2("Pendulum-v1", horizn=3)
+    with pytest.raises(UnknownKeywordError, match=r"^TDMPC2 got an unknown keyword 'prior_cof'\. Did you mean "
+                                                  r"'prior_coef' or 'reward_coef'\?"):
+        TDMPC2("Pendulum-v1", preset="cpu-demo", prior_cof=0.5)
+    with pytest.raises(UnknownKeywordError, match=r"'latent_dim': it is a key of policy_kwargs; pass "
+                                                  r"policy_kwargs=dict\(latent_dim=\.\.\.\)"):
+        TDMPCPC2("Pendulum-v1", latent_dim=32)
+    with pytest.raises(UnknownKeywordError, match=r"'zzz'; its keywords are awac_lambda, batch_size, .*, vmin\.$"):
+        TDMPCPC2("Pendulum-v1", zzz=1)
+    TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
+    with pytest.raises(UnknownKeywordError, match=r"^TDMPCPC2\.load got an unknown keyword 'lerning_starts'\. "
+                                                  r"Did you mean 'learning_starts' or 'learning_rate'\?$"):
+        TDMPCPC2.load(tmp_path / "m.zip", lerning_starts=10)
+    assert TDMPCPC2.load(tmp_path / "m.zip", learning_starts=10, device="cpu").learning_starts == 10

@@ -233,3 +233,14 @@ def test_enjoy_without_a_display_does_not_render(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
     main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "5", "--num-threads", "1"])  # as in README
     assert "No display: running without rendering (--no-render)" in capsys.readouterr().out
+
+
+def test_a_misspelt_config_key_is_named_without_a_traceback(tmp_path):
+    conf = tmp_path / "tdmpcpc2.yml"
+    conf.write_text("Pendulum-v1:\n  policy: TDMPCPolicy\n  n_timesteps: 100\n  prior_cof: 0.5\n")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "--conf-file", str(conf), "-f", str(tmp_path),
+              "--eval-freq", "-1", *COMMON])
+    assert str(exit_info.value) == (
+        "zoo: error: TDMPCPC2 got an unknown keyword 'prior_cof'. Did you mean 'prior_coef' or 'reward_coef'? "
+        f"Fix the key in the Pendulum-v1 entry of {conf}.")
