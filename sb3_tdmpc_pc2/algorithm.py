@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -768,11 +768,13 @@ class TDMPCPC2(OffPolicyAlgorithm):
         _write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
 
     @classmethod
-    def load(cls, path, env: GymEnv | None = None, **kwargs):  # type: ignore[override]
-        """Load a model as SB3 does; keywords other than the constructor's and SB3's ``load`` ones are refused."""
+    def load(cls, path, env: GymEnv | str | None = None, **kwargs):  # type: ignore[override]
+        """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
+        Keywords other than the constructor's and SB3's ``load`` ones are refused."""
         valid = {*keyword_names(TDMPCPC2.__init__), "custom_objects", "print_system_info", "force_reset"}
         if unknown := [key for key in kwargs if key not in valid]:
             raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
+        env = maybe_make_env(env, kwargs.get("verbose", 0)) if isinstance(env, str) else env
         try:
             model = super().load(path, env=env, **kwargs)
         except ValueError as error:
@@ -785,8 +787,10 @@ class TDMPCPC2(OffPolicyAlgorithm):
         model._pretrained = model._n_updates > 0
         return model
 
-    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        """Set the env to learn on, as SB3 does; an env with other spaces is refused with both spaces named."""
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """Set the env to learn on, as SB3 does (or an env ID, as for the constructor); an env with other spaces
+        is refused with both spaces named."""
+        env = maybe_make_env(env, self.verbose) if isinstance(env, str) else env
         try:
             super().set_env(env, force_reset)
         except ValueError as error:

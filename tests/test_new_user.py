@@ -247,3 +247,16 @@ def test_unknown_keywords_name_the_class_and_the_closest_names(tmp_path, tiny_kw
                                                   r"Did you mean 'learning_starts' or 'learning_rate'\?$"):
         TDMPCPC2.load(tmp_path / "m.zip", lerning_starts=10)
     assert TDMPCPC2.load(tmp_path / "m.zip", learning_starts=10, device="cpu").learning_starts == 10
+
+
+def test_load_and_set_env_take_an_env_id(tmp_path, tiny_kwargs):
+    TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
+    model = TDMPCPC2.load(tmp_path / "m.zip", env="Pendulum-v1")  # SB3 said "not a Gymnasium environment"
+    assert model.get_env().num_envs == 1 and model.get_env().get_attr("spec")[0].id == "Pendulum-v1"
+    model.learning_starts = 0
+    model.learn(5)
+    assert model.num_timesteps == 5
+    model.set_env("Pendulum-v1")
+    assert model.get_env().get_attr("spec")[0].id == "Pendulum-v1"
+    with pytest.raises(ValueError, match=r"The env 'MountainCarContinuous-v0' does not fit the model saved at"):
+        TDMPCPC2.load(tmp_path / "m.zip", env="MountainCarContinuous-v0")
