@@ -5,7 +5,9 @@
 
 * ``ALGOS["tdmpcpc2"] = TDMPCPC2`` and ``ALGOS["tdmpc2"] = TDMPC2``;
 * an Optuna sampler for both in ``HYPERPARAMS_SAMPLER`` (``train --optimize``; ``--storage
-  sqlite:///study.db --study-name NAME`` lets several machines share one study);
+  sqlite:///study.db --study-name NAME`` lets several machines share one study); each trial stores the rest
+  of the configuration it ran with (the config's fixed keys and the derived ``num_elites``, ``num_pi_trajs``)
+  as user attributes, which the "Best trial" report lists beside its params;
 * ``train`` reads ``zoo_configs/{algo}.yml`` unless ``--conf-file`` is given.
 
 Examples::
@@ -19,10 +21,12 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import functools
+import json
 import os
 import runpy
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +95,9 @@ def sample_tdmpc_params(
     are left to the config, so a tiny config stays tiny.
     """
     num_samples = trial.suggest_categorical("num_samples", [128, 256, 512])
+    population = _population(num_samples)
+    for key in ("num_elites", "num_pi_trajs"):  # derived, not sampled: a user attribute, as rl-zoo3's samplers do
+        trial.set_user_attr(key, population[key])
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
         "prior_coef": trial.suggest_float("prior_coef", 0.1, 10.0, log=True),
@@ -98,7 +105,7 @@ def sample_tdmpc_params(
         "entropy_coef": trial.suggest_float("entropy_coef", 1e-5, 1e-3, log=True),
         "horizon": trial.suggest_categorical("horizon", [3, 5]),
         "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256]),
-        **_population(num_samples),
+        **population,
     }
 
 
@@ -114,8 +121,40 @@ def convert_tdmpc_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     return params
 
 
+def record_configuration(trial: optuna.Trial, hyperparams: dict[str, Any], **settings: Any) -> None:
+    """Store on ``trial``, as user attributes, every keyword it ran with that is not one of its sampled params:
+    the config's fixed values and the derived ones (``num_elites``, ``num_pi_trajs``), and ``settings``
+    (``n_envs``, ``n_timesteps``). Params and user attributes together are then the whole configuration, which
+    rl-zoo3's "Best trial" report prints and its report CSV holds. Values that are not JSON are stored as repr.
+    """
+    values = {**hyperparams, **convert_tdmpc_params(trial.params), **settings}
+    for key, value in sorted(values.items()):
+        if key not in trial.params:
+            trial.set_user_attr(key, json.loads(json.dumps(value, default=repr)))
+
+
+def _records_configuration(objective: Callable[[Any, optuna.Trial], float]) -> Callable[[Any, optuna.Trial], float]:
+    """Wrap rl-zoo3's ``ExperimentManager.objective`` so that each trial of ours records its whole configuration
+    (:func:`record_configuration`) once its params are sampled."""
+    if getattr(objective, "records_configuration", False):
+        return objective
+
+    @functools.wraps(objective)
+    def wrapper(manager: Any, trial: optuna.Trial) -> float:
+        try:
+            return objective(manager, trial)
+        finally:
+            if manager.algo in ("tdmpcpc2", "tdmpc2") and trial.params:
+                record_configuration(trial, manager._hyperparams, n_envs=manager.n_envs,
+                                     n_timesteps=manager.n_timesteps)
+
+    wrapper.records_configuration = True  # type: ignore[attr-defined]
+    return wrapper
+
+
 def register() -> None:
     """Register our algorithms and their Optuna sampler into rl-zoo3 (idempotent)."""
+    from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
@@ -123,6 +162,7 @@ def register() -> None:
         ALGOS[name] = algo
         HYPERPARAMS_SAMPLER[name] = sample_tdmpc_params
         HYPERPARAMS_CONVERTER[name] = convert_tdmpc_params
+    ExperimentManager.objective = _records_configuration(ExperimentManager.objective)  # type: ignore[method-assign]
 
 
 def with_default_config(args: Sequence[str]) -> list[str]:

@@ -144,7 +144,7 @@ def test_train_sac_from_our_config_through_the_module_entry_point(tmp_path):
     assert config["tau"] == 0.005 and config["buffer_size"] == 1_000_000 and config["batch_size"] == 32
 
 
-def test_optimize_two_trials_on_sqlite(tmp_path):
+def test_optimize_two_trials_on_sqlite(tmp_path, capsys):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "-n", "250", "-f", str(tmp_path / "logs"),
           "--optimize", "--n-trials", "2", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots",
@@ -154,6 +154,15 @@ def test_optimize_two_trials_on_sqlite(tmp_path):
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) == 2 and all(np.isfinite(t.value) and t.value < 0 for t in complete)
     assert {"learning_rate", "prior_coef", "scale_threshold", "horizon", "num_samples"} <= set(complete[0].params)
+    # The best trial's report lists the whole configuration: params, then the fixed and derived values (issue 20).
+    best = study.best_trial
+    report_lines = capsys.readouterr().out.split("Best trial:")[1].splitlines()
+    for key, value in {"num_elites": best.params["num_samples"] // 8, "num_pi_trajs": best.params["num_samples"] * 3 // 64,
+                       "buffer_size": 2000, "pretrain_steps": 10, "iterations": 2, "n_envs": 1, "n_timesteps": 250,
+                       "num_samples": best.params["num_samples"]}.items():
+        assert f"    {key}: {value}" in report_lines, key
+    assert best.user_attrs["policy_kwargs"] == {"latent_dim": 16, "mlp_dim": 32, "enc_dim": 32, "num_q": 2}
+    assert not set(best.user_attrs) & set(best.params)
     report = list((tmp_path / "logs" / "tdmpcpc2").glob("report_Pendulum-v1_*.csv"))
     assert len(report) == 1
 
