@@ -18,6 +18,9 @@ stored as NAME. A variant either holds its own env entries, or derives them from
 the folder: ``base: tdmpcpc2.yml`` and ``hyperparams: {policy_objective: awac}`` (each entry of the
 base with these keys set), as ``zoo_configs/awac.yml`` does.
 
+While the grid runs, a line per run reports each attempt's start, each evaluation (steps done of the total,
+its return, the time left) and the end.
+
 Evaluations lie on the ``--eval-freq`` grid up to ``--timesteps``, plus one at the last step run.
 Off-policy algorithms stop at ``--timesteps``; PPO finishes its last rollout (``n_envs * n_steps``
 steps), and the steps it actually ran are reported.
@@ -27,8 +30,9 @@ Results, in ``--out`` (default ``compare/ENV``):
 * ``runs/NAME/seed_S/``: ``evaluations.csv`` (``timesteps, mean_reward`` and, for the TD-MPC
   family, ``mean_reward_pi, q_estimate, mc_return, value_bias_pct``), ``spec.json`` (the run's
   settings), ``run.json`` (steps run, attempts, the step each started from, wall-clock),
-  ``stdout.log``, ``final_model.zip`` and ``checkpoint/`` (the latest checkpoint only; the replay
-  buffer holds only its filled rows);
+  ``progress.json`` (the current attempt's progress), ``stdout.log`` (the SB3 logger's ``rollout/``,
+  ``train/`` and ``eval/`` metrics, every episode for off-policy algorithms), ``final_model.zip`` and
+  ``checkpoint/`` (the latest checkpoint only; the replay buffer holds only its filled rows);
 * ``learning_curves.png``: IQM and mean return with 95 % stratified-bootstrap CIs (rliable), with
   published curves from ``--reference DIR`` (``DIR/NAME/ENV.csv`` with columns ``step, reward, seed``);
 * ``value_bias.png``: the nominal policy's value bias ``100 (Q - V) / |V|`` and ``Q`` against ``V``;
@@ -46,6 +50,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -59,6 +64,9 @@ import numpy as np
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 TDMPC_ALGOS = ("tdmpcpc2", "tdmpc2")
 BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
+#: A run's progress, rewritten at its start and at each evaluation: attempt, start_step, started (wall-clock),
+#: timesteps (requested), steps, time. The driver's :class:`ProgressReporter` reads it with ``evaluations.csv``.
+PROGRESS_FILE = "progress.json"
 
 
 @dataclass
@@ -155,6 +163,8 @@ def run(spec: RunSpec) -> None:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize, sync_envs_normalization
 
     from sb3_tdmpc_pc2.callbacks import ValueBiasCallback
@@ -189,6 +199,11 @@ def run(spec: RunSpec) -> None:
     eval_path.write_text("\n".join([",".join(columns), *rows]) + "\n")  # drop evaluations after the checkpoint
     began, attempt = time.time(), {"start_step": start, "end_step": start, "seconds": 0.0}
     info["attempts"].append(attempt)
+    # SB3's logger to stdout (the run's stdout.log): the rollout/ and train/ metrics, and eval/ at evaluations.
+    model.set_logger(configure(str(run_dir), ["stdout"]))
+    progress = {"attempt": len(info["attempts"]), "start_step": start, "started": began, "timesteps": spec.timesteps,
+                "steps": start, "time": began}
+    _atomic_write(run_dir / PROGRESS_FILE, lambda file: file.write(json.dumps(progress).encode()))
 
     def save_info(steps: int, done: bool = False) -> None:
         attempt.update(end_step=steps, seconds=round(time.time() - began, 2))
@@ -229,6 +244,7 @@ def run(spec: RunSpec) -> None:
             self.num_timesteps = self.model.num_timesteps
             if self.last_eval != self.num_timesteps:
                 self.evaluate()
+                self.logger.dump(step=self.num_timesteps)  # the last eval/ record, after the last training dump
             if self.last_checkpoint != self.num_timesteps:
                 self.checkpoint()
             model_file = ckpt_dir / json.loads((ckpt_dir / "checkpoint.json").read_text())["model"]
@@ -250,6 +266,9 @@ def run(spec: RunSpec) -> None:
             with eval_path.open("a") as file:
                 file.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in values) + "\n")
             self.last_eval = self.num_timesteps
+            self.logger.record("eval/mean_reward", float(mean))
+            progress.update(steps=self.num_timesteps, time=time.time())
+            _atomic_write(run_dir / PROGRESS_FILE, lambda file: file.write(json.dumps(progress).encode()))
 
         def checkpoint(self) -> None:
             steps = self.num_timesteps
@@ -272,7 +291,9 @@ def run(spec: RunSpec) -> None:
 
     callback = RunCallback()
     if spec.timesteps > start:
-        model.learn(spec.timesteps - start, callback=callback, reset_num_timesteps=start == 0)
+        # Off-policy algorithms dump their metrics every log_interval episodes (SB3's default: 4); every episode here.
+        log_interval = {"log_interval": 1} if isinstance(model, OffPolicyAlgorithm) else {}
+        model.learn(spec.timesteps - start, callback=callback, reset_num_timesteps=start == 0, **log_interval)
     else:  # resumed after the last step (a crash between the final checkpoint and done)
         callback.init_callback(model)
     callback.finish()
@@ -284,7 +305,7 @@ def _execute(run_dir: str) -> str:
     """One attempt of a run, in a fresh Python process; raises if the process does not succeed."""
     threads = json.loads((Path(run_dir) / "spec.json").read_text()).get("threads", 1)
     python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": python_path}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": python_path, "PYTHONUNBUFFERED": "1"}
     with open(Path(run_dir) / "stdout.log", "a") as log:
         code = subprocess.run(
             [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir],
@@ -295,6 +316,83 @@ def _execute(run_dir: str) -> str:
     if code != 0:
         raise RuntimeError(f"run {run_dir} exited with code {code} (see its stdout.log)")
     return run_dir
+
+
+class ProgressReporter:
+    """While the grid runs, print a line per run when an attempt starts, per evaluation (steps done of the total,
+    the evaluation's return, an estimate of the time left) and when it finishes.
+
+    It polls each run folder's ``progress.json``, ``evaluations.csv`` and ``run.json`` every ``interval`` seconds
+    from a background thread (the folders are shared with the cluster's nodes), so it works with every backend.
+    Use it as a context manager: leaving it polls a last time.
+
+    :param run_dirs: the run folders (``.../runs/NAME/seed_S``)
+    :param interval: seconds between polls
+    :param write: where the lines go
+    """
+
+    def __init__(self, run_dirs: Sequence[str], interval: float = 1.0, write: Callable[[str], None] | None = None):
+        self.run_dirs, self.interval = [Path(run_dir) for run_dir in run_dirs], interval
+        self.write = write or (lambda line: print(line, flush=True))
+        self.seen: dict[Path, dict[str, Any]] = {run_dir: {"attempt": 0, "step": -1, "done": False}
+                                                 for run_dir in self.run_dirs}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="compare-progress", daemon=True)
+
+    def __enter__(self) -> ProgressReporter:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.poll()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.poll()
+
+    def poll(self) -> None:
+        """Print what happened in every run since the last poll."""
+        for run_dir in self.run_dirs:
+            try:
+                self._poll_run(run_dir)
+            except (OSError, ValueError, KeyError, IndexError):  # a file being replaced, or not written yet
+                continue
+
+    def _poll_run(self, run_dir: Path) -> None:
+        seen, label = self.seen[run_dir], f"{run_dir.parent.name} {run_dir.name}"
+        if seen["done"] or not (run_dir / PROGRESS_FILE).exists():
+            return
+        progress = json.loads((run_dir / PROGRESS_FILE).read_text())
+        if progress["attempt"] != seen["attempt"]:
+            seen.update(attempt=progress["attempt"], step=progress["start_step"])
+            where = f"resumes from step {progress['start_step']}" if progress["start_step"] else "starts"
+            self.write(f"compare: {label}: attempt {progress['attempt']} {where} ({progress['timesteps']} steps)")
+        total, done_steps = progress["timesteps"], progress["steps"] - progress["start_step"]
+        rate = done_steps / max(progress["time"] - progress["started"], 1e-9) if done_steps > 0 else None
+        rows = (run_dir / "evaluations.csv").read_text().splitlines()[1:] if (run_dir / "evaluations.csv").exists() else []
+        for row in rows:
+            step, mean_reward = int(row.split(",")[0]), float(row.split(",")[1])
+            if step <= seen["step"]:
+                continue
+            seen["step"] = step
+            left = f", about {_duration(max(total - step, 0) / rate)} left" if rate and step < total else ""
+            self.write(f"compare: {label}: {step}/{total} steps ({100 * step // max(total, 1)} %), "
+                       f"eval return {mean_reward:.1f}{left}")
+        info = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").exists() else {}
+        if info.get("done"):
+            seen["done"] = True
+            seconds = sum(attempt["seconds"] for attempt in info["attempts"])
+            self.write(f"compare: {label}: done, {info['steps']} steps in {_duration(seconds)} "
+                       f"({len(info['attempts'])} attempt{'s' if len(info['attempts']) > 1 else ''})")
+
+
+def _duration(seconds: float) -> str:
+    """``1h02m``, ``3m05s``."""
+    minutes, seconds = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{seconds:02d}s"
 
 
 def run_grid(
@@ -316,6 +414,17 @@ def run_grid(
     :param threads: threads of each run's process; a Ray task reserves as many CPUs, and the local pool
         runs ``num_cpus // threads`` runs at once
     """
+    where = ("a local process pool" if backend == "local" else
+             f"the Ray cluster at {address}" if address is not None else "a local Ray instance")
+    print(f"compare: {len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''} on {where}; a line per evaluation "
+          "below, each run's training log in runs/NAME/seed_S/stdout.log", flush=True)
+    with ProgressReporter(run_dirs):
+        _run_grid(run_dirs, backend, address, num_cpus, max_retries, threads)
+
+
+def _run_grid(run_dirs: Sequence[str], backend: str, address: str | None, num_cpus: int | None, max_retries: int,
+              threads: int) -> None:
+    """The body of :func:`run_grid`, without the progress lines."""
     if backend == "local":
         def with_retries(run_dir: str) -> str:
             for attempt in range(max_retries + 1):

@@ -2,6 +2,7 @@
 
 import json
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ Pendulum-v1:
 """
 
 
-def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path):
+def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
     conf = tmp_path / "conf"
     conf.mkdir()
     (conf / "tdmpcpc2.yml").write_text(TINY_TDMPC)
@@ -49,6 +50,7 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path):
             "--conf-dir", str(conf), "--reference", str(tmp_path / "reference"), "--num-cpus", "2",
             "--bootstrap-reps", "50"]
     table = main([*args, "--fault-at", "sac:1:250"])  # that run's process is killed (SIGKILL) at step 250
+    progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("compare: ")]
 
     for algo in ("tdmpcpc2", "sac"):
         for seed in (0, 1):
@@ -68,6 +70,26 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path):
     mtimes = {p: p.stat().st_mtime for p in out.glob("runs/*/*/evaluations.csv")}
     assert main(args) == table  # finished runs are not rerun; the same report again
     assert {p: p.stat().st_mtime for p in mtimes} == mtimes
+
+    # Progress while it ran (issue 20): a line per attempt, per evaluation and per finished run.
+    assert progress[0] == ("compare: 4 runs on a local Ray instance; a line per evaluation below, each run's training "
+                           "log in runs/NAME/seed_S/stdout.log")
+    for algo in ("tdmpcpc2", "sac"):
+        for seed in (0, 1):
+            lines = [line.split(": ", 2)[2] for line in progress if line.startswith(f"compare: {algo} seed_{seed}: ")]
+            evaluations = [line for line in lines if " steps (" in line]
+            assert [line.split(" steps")[0] for line in evaluations] == ["150/300", "300/300"], lines
+            assert re.fullmatch(r"150/300 steps \(50 %\), eval return -\d+\.\d, about \dm\d\ds left", evaluations[0])
+            assert re.fullmatch(r"300/300 steps \(100 %\), eval return -\d+\.\d", evaluations[1])
+            attempts = ["attempt 1 starts (300 steps)"] + (["attempt 2 resumes from step 200 (300 steps)"]
+                                                           if (algo, seed) == ("sac", 1) else [])
+            assert [line for line in lines if line.startswith("attempt")] == attempts
+            assert re.fullmatch(rf"done, 300 steps in \dm\d\ds \({len(attempts)} attempts?\)", lines[-1])
+            # The run's log carries SB3's metrics (it used to hold only the hyperparameters).
+            log = (out / "runs" / algo / f"seed_{seed}" / "stdout.log").read_text()
+            for key in ("| rollout/", "ep_rew_mean", "| train/", "consistency_loss" if algo == "tdmpcpc2" else "actor_loss",
+                        "| eval/", "mean_reward"):
+                assert key in log, (algo, seed, key)
 
 
 def test_interval_estimates_are_iqm_and_mean_with_cis():
