@@ -29,7 +29,7 @@ Results, in ``--out`` (default ``compare/ENV``):
 
 * ``runs/NAME/seed_S/``: ``evaluations.csv`` (``timesteps, mean_reward`` and, for the TD-MPC
   family, ``mean_reward_pi, q_estimate, mc_return, value_bias_pct``), ``spec.json`` (the run's
-  settings), ``run.json`` (steps run, attempts, the step each started from, wall-clock),
+  settings), ``run.json`` (steps run, attempts: the step each started from, its wall-clock and node),
   ``progress.json`` (the current attempt's progress), ``stdout.log`` (the SB3 logger's ``rollout/``,
   ``train/`` and ``eval/`` metrics, every episode for off-policy algorithms), ``final_model.zip`` and
   ``checkpoint/`` (the latest checkpoint only; the replay buffer holds only its filled rows);
@@ -47,6 +47,7 @@ import json
 import os
 import pickle
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -67,6 +68,8 @@ BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
 #: A run's progress, rewritten at its start and at each evaluation: attempt, start_step, started (wall-clock),
 #: timesteps (requested), steps, time. The driver's :class:`ProgressReporter` reads it with ``evaluations.csv``.
 PROGRESS_FILE = "progress.json"
+#: The environment variable that tells a run's process where it runs (host, and Ray node), kept in ``run.json``.
+NODE_VARIABLE = "SB3_TDMPC_COMPARE_NODE"
 
 
 @dataclass
@@ -197,7 +200,9 @@ def run(spec: RunSpec) -> None:
     columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if tdmpc else ())]
     rows = [line for line in eval_path.read_text().splitlines()[1:] if int(line.split(",")[0]) <= start] if start else []
     eval_path.write_text("\n".join([",".join(columns), *rows]) + "\n")  # drop evaluations after the checkpoint
-    began, attempt = time.time(), {"start_step": start, "end_step": start, "seconds": 0.0}
+    began = time.time()
+    node = os.environ.get(NODE_VARIABLE, socket.gethostname())
+    attempt = {"start_step": start, "end_step": start, "seconds": 0.0, "node": node}
     info["attempts"].append(attempt)
     # SB3's logger to stdout (the run's stdout.log): the rollout/ and train/ metrics, and eval/ at evaluations.
     model.set_logger(configure(str(run_dir), ["stdout"]))
@@ -305,7 +310,8 @@ def _execute(run_dir: str) -> str:
     """One attempt of a run, in a fresh Python process; raises if the process does not succeed."""
     threads = json.loads((Path(run_dir) / "spec.json").read_text()).get("threads", 1)
     python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": python_path, "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": python_path, "PYTHONUNBUFFERED": "1",
+           NODE_VARIABLE: _node_name()}
     with open(Path(run_dir) / "stdout.log", "a") as log:
         code = subprocess.run(
             [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir],
@@ -316,6 +322,15 @@ def _execute(run_dir: str) -> str:
     if code != 0:
         raise RuntimeError(f"run {run_dir} exited with code {code} (see its stdout.log)")
     return run_dir
+
+
+def _node_name() -> str:
+    """This machine's host name, with the Ray node's ID when called in a Ray task."""
+    name = socket.gethostname()
+    ray = sys.modules.get("ray")  # imported only where Ray runs this
+    if ray is not None and ray.is_initialized():
+        name += f" (Ray node {ray.get_runtime_context().get_node_id()})"
+    return name
 
 
 class ProgressReporter:
@@ -445,7 +460,14 @@ def _run_grid(run_dirs: Sequence[str], backend: str, address: str | None, num_cp
         kwargs: dict[str, Any] = {"address": address, "log_to_driver": False}
         if address is None:
             kwargs.update(num_cpus=num_cpus, include_dashboard=False)
-        ray.init(**kwargs)
+        try:
+            ray.init(**kwargs)
+        except ConnectionError as error:  # ray.exceptions.AuthenticationError among them
+            raise ValueError(
+                f"--address {address}: could not join the Ray cluster: {error} (README.md, \"Ray cluster\", lists the "
+                "steps: the same RAY_AUTH_TOKEN, or ~/.ray/auth_token, on every node and here; or RAY_AUTH_MODE=disabled "
+                "everywhere on a trusted machine.)"
+            ) from error
     try:
         task = ray.remote(num_cpus=threads, max_retries=max_retries, retry_exceptions=True)(_execute)
         ray.get([task.remote(run_dir) for run_dir in run_dirs])

@@ -1,8 +1,19 @@
 """compare: a tiny grid as local Ray tasks, a crashed run that resumes, rliable aggregation and the report."""
 
+import contextlib
 import json
+import os
 import pickle
 import re
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +22,9 @@ pytest.importorskip("ray")
 pytest.importorskip("rliable")
 
 from sb3_tdmpc_pc2.compare import interval_estimates, main  # noqa: E402
+
+#: The repository root (the folder that holds sb3_tdmpc_pc2/ and envs/).
+ROOT = Path(__file__).resolve().parents[1]
 
 TINY_TDMPC = """
 Pendulum-v1:
@@ -269,3 +283,82 @@ def test_threads_per_run_share_the_cores(monkeypatch):
     assert default_threads(None, 40, cluster=False) == 1  # more runs than cores: one thread each
     assert default_threads(8, 3, cluster=False) == 2
     assert default_threads(None, 2, cluster=True) == 1  # a cluster's cores are not known here
+
+
+def _ray_cli() -> str | None:
+    """The ``ray`` command: on PATH, or beside this Python (a virtual environment that is not activated)."""
+    beside = Path(sys.executable).parent / "ray"
+    return shutil.which("ray") or (str(beside) if beside.is_file() else None)
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.mark.skipif(_ray_cli() is None, reason="no `ray` command (pip install 'ray[default]')")
+def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
+    """README.md's local cluster (Ray's default token authentication, nodes on 127.0.0.1), joined by --address."""
+    ray, port = _ray_cli(), _free_port()
+    env = {key: value for key, value in os.environ.items() if key not in ("RAY_AUTH_MODE", "RAY_ADDRESS")}
+    env.update(RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_USAGE_STATS_ENABLED="0", OMP_NUM_THREADS="1")
+    temp_dir = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # short: Ray's socket paths must stay under 108 bytes
+    node = ["--num-cpus=1", "--node-ip-address=127.0.0.1", "--object-store-memory=100000000", "--block"]
+    nodes: list[subprocess.Popen] = []
+
+    def start(*args: str) -> None:  # its own process group: killed as a whole below, and nothing else
+        with open(tmp_path / f"node_{len(nodes)}.log", "w") as log:
+            nodes.append(subprocess.Popen([ray, "start", *args, *node], env=env, stdout=log, stderr=subprocess.STDOUT,
+                                          start_new_session=True))
+
+    def alive_nodes() -> int:
+        status = subprocess.run([ray, "status", f"--address=127.0.0.1:{port}"], env=env, capture_output=True,
+                                text=True, timeout=60)
+        return status.stdout.count(" node_") if status.returncode == 0 else 0
+
+    try:
+        start("--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp_dir}")
+        deadline = time.monotonic() + 90
+        while alive_nodes() < 1 and time.monotonic() < deadline:
+            time.sleep(0.5)
+        start(f"--address=127.0.0.1:{port}")
+        while alive_nodes() < 2 and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert alive_nodes() == 2, [path.read_text()[-2000:] for path in sorted(tmp_path.glob("node_*.log"))]
+
+        conf = tmp_path / "conf"
+        conf.mkdir()
+        (conf / "sac.yml").write_text(TINY_SAC)
+        out = tmp_path / "out"
+        command = [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--env", "Pendulum-v1", "--algos", "sac", "--seeds", "2",
+                   "--timesteps", "200", "--eval-freq", "100", "--eval-episodes", "1", "--out", str(out),
+                   "--conf-dir", str(conf), "--address", f"127.0.0.1:{port}", "--bootstrap-reps", "20"]
+        result = subprocess.run(command, env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-3000:]
+        lines = result.stdout.splitlines()
+        assert lines[0] == (f"compare: 2 runs on the Ray cluster at 127.0.0.1:{port}; a line per evaluation below, "
+                            "each run's training log in runs/NAME/seed_S/stdout.log")
+        for seed in (0, 1):
+            assert f"compare: sac seed_{seed}: 200/200 steps (100 %)" in result.stdout
+        # The two runs (one CPU each) ran at once, one on each node.
+        where = {json.loads((out / "runs" / "sac" / f"seed_{seed}" / "run.json").read_text())["attempts"][0]["node"]
+                 for seed in (0, 1)}
+        assert len(where) == 2 and all("(Ray node " in name for name in where), where
+        assert "| sac | 2 | 200 |" in result.stdout
+
+        # Without the token, the driver is refused with the fix (Ray's own message, and where the steps are).
+        no_token = {key: value for key, value in env.items() if key != "RAY_AUTH_TOKEN"}
+        no_token["HOME"] = str(tmp_path)  # no ~/.ray/auth_token either
+        result = subprocess.run([*command, "--out", str(tmp_path / "out2")], env=no_token, cwd=ROOT, capture_output=True,
+                                text=True, timeout=120)
+        assert result.returncode != 0
+        error = result.stderr.strip().splitlines()[-1]
+        assert error.startswith(f"compare: error: --address 127.0.0.1:{port}: could not join the Ray cluster: ")
+        assert "RAY_AUTH_TOKEN" in error and 'README.md, "Ray cluster"' in error
+    finally:  # not `ray stop`, which would also stop any other Ray node of this machine
+        for process in nodes:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+        shutil.rmtree(temp_dir, ignore_errors=True)
