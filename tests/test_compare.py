@@ -13,6 +13,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -312,6 +313,20 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
             nodes.append(subprocess.Popen([ray, "start", *args, *node], env=env, stdout=log, stderr=subprocess.STDOUT,
                                           start_new_session=True))
 
+    def wait_until(ready: Callable[[], bool], seconds: float = 90) -> bool:
+        deadline = time.monotonic() + seconds
+        while not ready() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        return ready()
+
+    def started(index: int) -> bool:  # `ray start` has brought the node up (cheaper to poll than `ray status`)
+        log = tmp_path / f"node_{index}.log"
+        return nodes[index].poll() is None and log.exists() and "Ray runtime started" in log.read_text()
+
+    def listening(port: int) -> bool:  # the head's GCS accepts connections
+        with socket.socket() as sock:
+            return sock.connect_ex(("127.0.0.1", port)) == 0
+
     def alive_nodes() -> int:
         status = subprocess.run([ray, "status", f"--address=127.0.0.1:{port}"], env=env, capture_output=True,
                                 text=True, timeout=60)
@@ -319,13 +334,11 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
 
     try:
         start("--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp_dir}")
-        deadline = time.monotonic() + 90
-        while alive_nodes() < 1 and time.monotonic() < deadline:
-            time.sleep(0.5)
-        start(f"--address=127.0.0.1:{port}")
-        while alive_nodes() < 2 and time.monotonic() < deadline:
-            time.sleep(0.5)
-        assert alive_nodes() == 2, [path.read_text()[-2000:] for path in sorted(tmp_path.glob("node_*.log"))]
+        assert wait_until(lambda: listening(port)), (tmp_path / "node_0.log").read_text()[-3000:]
+        start(f"--address=127.0.0.1:{port}")  # it waits for the head's node itself
+        for index in (0, 1):
+            assert wait_until(lambda: started(index)), (tmp_path / f"node_{index}.log").read_text()[-3000:]
+        assert wait_until(lambda: alive_nodes() == 2, seconds=30)  # registered with the head
 
         conf = tmp_path / "conf"
         conf.mkdir()
