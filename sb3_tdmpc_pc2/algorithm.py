@@ -400,7 +400,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             episodic=self.episodic,
             **self.replay_buffer_kwargs,
         )
-        self._check_batch_fits()
+        if self.env is not None:  # without an env (a model loaded to predict, e.g. with buffer_size=1): at set_env
+            self._check_batch_fits()
         policy_kwargs = {"model_size": self.model_size, **self.policy_kwargs}
         self.policy = self.policy_class(
             self.observation_space,

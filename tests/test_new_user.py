@@ -190,6 +190,10 @@ def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
              r"Use buffer_size >= 40 or batch_size <= 8 or fewer envs\.")
     with pytest.raises(ValueError, match=eight):
         TDMPCPC2.load(tmp_path / "m.zip", env=make_vec_env("Pendulum-v1", n_envs=8))
+    predictor = TDMPCPC2.load(tmp_path / "m.zip", buffer_size=1)  # SB3's idiom to load for predict only: no env
+    assert predictor.predict(np.zeros(3, np.float32))[0].shape == (1,)
+    with pytest.raises(ValueError, match=r"batch_size=16 needs 19 steps .* but buffer_size=1 keeps 4, "):
+        predictor.set_env(make_vec_env("Pendulum-v1"))  # to learn: refused
     model = TDMPCPC2.load(tmp_path / "m.zip")
     model.batch_size = 64  # changed after construction (set_env keeps n_envs): refused when the env is set
     with pytest.raises(ValueError, match=r"batch_size=64 needs 67 steps .* Use buffer_size >= 67 or batch_size <= 27\."):
