@@ -772,7 +772,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def load(cls, path, env: GymEnv | str | None = None, **kwargs):  # type: ignore[override]
         """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
         Keywords other than the constructor's and SB3's ``load`` ones are refused."""
-        valid = {*keyword_names(TDMPCPC2.__init__), "custom_objects", "print_system_info", "force_reset"}
+        inits = [klass.__init__ for klass in cls.__mro__ if issubclass(klass, TDMPCPC2) and "__init__" in vars(klass)]
+        valid = {*(name for init in inits for name in keyword_names(init)), "custom_objects", "print_system_info",
+                 "force_reset"}
         if unknown := [key for key in kwargs if key not in valid]:
             raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
         env = maybe_make_env(env, kwargs.get("verbose", 0)) if isinstance(env, str) else env
