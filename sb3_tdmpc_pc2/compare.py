@@ -349,10 +349,20 @@ class ProgressReporter:
     def __init__(self, run_dirs: Sequence[str], interval: float = 1.0, write: Callable[[str], None] | None = None):
         self.run_dirs, self.interval = [Path(run_dir) for run_dir in run_dirs], interval
         self.write = write or (lambda line: print(line, flush=True))
-        self.seen: dict[Path, dict[str, Any]] = {run_dir: {"attempt": 0, "step": -1, "done": False}
-                                                 for run_dir in self.run_dirs}
+        self.seen = {run_dir: self._earlier(run_dir) for run_dir in self.run_dirs}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="compare-progress", daemon=True)
+
+    @staticmethod
+    def _earlier(run_dir: Path) -> dict[str, Any]:
+        """What a run folder already holds from earlier attempts (a run extended or resumed), not to report again."""
+        seen: dict[str, Any] = {"attempt": 0, "step": -1, "done": False}
+        try:
+            seen["attempt"] = json.loads((run_dir / PROGRESS_FILE).read_text())["attempt"]
+            seen["step"] = int((run_dir / "evaluations.csv").read_text().splitlines()[-1].split(",")[0])
+        except (OSError, ValueError, KeyError, IndexError):  # a new run
+            pass
+        return seen
 
     def __enter__(self) -> ProgressReporter:
         self._thread.start()

@@ -375,3 +375,49 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
                 os.killpg(process.pid, signal.SIGKILL)
             process.wait()
         shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def test_progress_lines_follow_the_run_folders(tmp_path):
+    """ProgressReporter on hand-written run folders: attempts, evaluations with the time left, resumes, the end;
+    what a folder held before (a run being extended) is not reported again."""
+    from sb3_tdmpc_pc2.compare import ProgressReporter
+
+    run, extended = tmp_path / "runs" / "tdmpcpc2" / "seed_0", tmp_path / "runs" / "sac" / "seed_1"
+    for folder in (run, extended):
+        folder.mkdir(parents=True)
+
+    def write(folder, attempt, start, steps, seconds, rows, done=False):
+        (folder / "progress.json").write_text(json.dumps(
+            {"attempt": attempt, "start_step": start, "started": 1000.0, "timesteps": 1000, "steps": steps,
+             "time": 1000.0 + seconds}))
+        (folder / "evaluations.csv").write_text("timesteps,mean_reward\n" + "".join(f"{s},{r}\n" for s, r in rows))
+        attempts = [{"seconds": 30.0}] * attempt
+        (folder / "run.json").write_text(json.dumps({"done": done, "steps": steps, "attempts": attempts}))
+
+    write(extended, 1, 0, 500, 10, [(250, -5.0), (500, -4.0)], done=False)  # finished at 500, now extended to 1000
+    lines: list[str] = []
+    reporter = ProgressReporter([str(run), str(extended)], write=lines.append)
+    reporter.poll()
+    assert lines == []  # nothing new anywhere
+    write(run, 1, 0, 0, 0, [])
+    reporter.poll()
+    write(run, 1, 0, 250, 50, [(250, -300.25)])
+    reporter.poll()
+    write(run, 2, 200, 200, 0, [])  # killed after 250, resumed from the checkpoint at 200
+    write(run, 2, 200, 500, 30, [(500, -200.0)])  # (the monitor sees both at once)
+    reporter.poll()
+    write(run, 2, 200, 1000, 80, [(500, -200.0), (1000, -100.0)], done=True)
+    write(extended, 2, 500, 1000, 60, [(250, -5.0), (500, -4.0), (1000, -3.0)], done=True)
+    reporter.poll()
+    reporter.poll()  # nothing twice
+    assert lines == [
+        "compare: tdmpcpc2 seed_0: attempt 1 starts (1000 steps)",
+        "compare: tdmpcpc2 seed_0: 250/1000 steps (25 %), eval return -300.2, about 2m30s left",
+        "compare: tdmpcpc2 seed_0: attempt 2 resumes from step 200 (1000 steps)",
+        "compare: tdmpcpc2 seed_0: 500/1000 steps (50 %), eval return -200.0, about 0m50s left",
+        "compare: tdmpcpc2 seed_0: 1000/1000 steps (100 %), eval return -100.0",
+        "compare: tdmpcpc2 seed_0: done, 1000 steps in 1m00s (2 attempts)",
+        "compare: sac seed_1: attempt 2 resumes from step 500 (1000 steps)",
+        "compare: sac seed_1: 1000/1000 steps (100 %), eval return -3.0",
+        "compare: sac seed_1: done, 1000 steps in 1m00s (2 attempts)",
+    ]
