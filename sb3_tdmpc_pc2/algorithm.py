@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_v
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.compile import cxx_compiler_available, maybe_compile
+from sb3_tdmpc_pc2.keywords import UnknownKeywordError, checks_keywords, keyword_names
 from sb3_tdmpc_pc2.losses import (
     PolicyLoss,
     awac_policy_loss,
@@ -167,6 +168,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
     policy: TDMPCPolicy
     replay_buffer: PlannerReplayBuffer
 
+    @checks_keywords(policy_kwargs=TDMPCPolicy)
     @accepts_preset
     def __init__(
         self,
@@ -325,6 +327,34 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 "Use state observations, or wrap the env in gymnasium.wrappers.FlattenObservation."
             )
 
+    def _check_batch_fits(self) -> None:
+        """Refuse a ``batch_size`` that the replay buffer can never hold, for the current ``n_envs``.
+
+        A batch of windows needs ``horizon + ceil(batch_size / n_envs)`` steps in each env's stream (see
+        :meth:`_replay_buffer_ready`); each stream keeps ``buffer_size // n_envs`` steps. When that is fewer,
+        updates would wait forever and nothing would be learned.
+
+        :raises ValueError: naming both numbers and the ``buffer_size`` (or ``batch_size``) that would fit
+        """
+        if getattr(self, "replay_buffer", None) is None:
+            return  # not set up yet (``_init_setup_model=False``): checked by ``_setup_model``
+        n_envs, horizon = self.n_envs, self.horizon
+        needed = horizon + -(-self.batch_size // n_envs)
+        capacity = self.replay_buffer.buffer_size  # steps per env
+        if capacity >= needed:
+            return
+        per_env = f" per env (n_envs={n_envs})" if n_envs > 1 else ""
+        fixes = [f"buffer_size >= {n_envs * needed}"]
+        if capacity > horizon:
+            fixes.append(f"batch_size <= {n_envs * (capacity - horizon)}")
+        if n_envs > 1:
+            fixes.append("fewer envs")
+        raise ValueError(
+            f"The replay buffer can never hold a batch: batch_size={self.batch_size} needs {needed} steps{per_env} "
+            f"(horizon {horizon} + batch_size / n_envs), but buffer_size={self.buffer_size} keeps {capacity}{per_env}, "
+            f"so no update would ever run. Use {' or '.join(fixes)}."
+        )
+
     @staticmethod
     def _episode_length(env: VecEnv, need: bool) -> int | None:
         """The time limit of the env: its spec, a TimeLimit wrapper, or the env's own ``episode_length``."""
@@ -371,6 +401,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             episodic=self.episodic,
             **self.replay_buffer_kwargs,
         )
+        if self.env is not None:  # without an env (a model loaded to predict, e.g. with buffer_size=1): at set_env
+            self._check_batch_fits()
         policy_kwargs = {"model_size": self.model_size, **self.policy_kwargs}
         self.policy = self.policy_class(
             self.observation_space,
@@ -814,7 +846,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
         _write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
 
     @classmethod
-    def load(cls, path, env: GymEnv | None = None, **kwargs):  # type: ignore[override]
+    def load(cls, path, env: GymEnv | str | None = None, **kwargs):  # type: ignore[override]
+        """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
+        Keywords other than the constructor's and SB3's ``load`` ones are refused."""
+        inits = [klass.__init__ for klass in cls.__mro__ if issubclass(klass, TDMPCPC2) and "__init__" in vars(klass)]
+        valid = {*(name for init in inits for name in keyword_names(init)), "custom_objects", "print_system_info",
+                 "force_reset"}
+        if unknown := [key for key in kwargs if key not in valid]:
+            raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
+        env = maybe_make_env(env, kwargs.get("verbose", 0)) if isinstance(env, str) else env
         try:
             model = super().load(path, env=env, **kwargs)
         except ValueError as error:
@@ -827,14 +867,17 @@ class TDMPCPC2(OffPolicyAlgorithm):
         model._pretrained = model._n_updates > 0
         return model
 
-    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        """Set the env to learn on, as SB3 does; an env with other spaces is refused with both spaces named."""
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """Set the env to learn on, as SB3 does (or an env ID, as for the constructor); an env with other spaces
+        is refused with both spaces named."""
+        env = maybe_make_env(env, self.verbose) if isinstance(env, str) else env
         try:
             super().set_env(env, force_reset)
         except ValueError as error:
             if "spaces do not match" not in str(error):
                 raise
             raise _space_mismatch("this model", self.observation_space, self.action_space, env) from error
+        self._check_batch_fits()
 
 
 class TDMPC2(TDMPCPC2):

@@ -1,7 +1,20 @@
 """compare: a tiny grid as local Ray tasks, a crashed run that resumes, rliable aggregation and the report."""
 
+import contextlib
 import json
+import os
 import pickle
+import re
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +23,9 @@ pytest.importorskip("ray")
 pytest.importorskip("rliable")
 
 from sb3_tdmpc_pc2.compare import interval_estimates, main  # noqa: E402
+
+#: The repository root (the folder that holds sb3_tdmpc_pc2/ and envs/).
+ROOT = Path(__file__).resolve().parents[1]
 
 TINY_TDMPC = """
 Pendulum-v1:
@@ -35,7 +51,7 @@ Pendulum-v1:
 """
 
 
-def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path):
+def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
     conf = tmp_path / "conf"
     conf.mkdir()
     (conf / "tdmpcpc2.yml").write_text(TINY_TDMPC)
@@ -49,6 +65,7 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path):
             "--conf-dir", str(conf), "--reference", str(tmp_path / "reference"), "--num-cpus", "2",
             "--bootstrap-reps", "50"]
     table = main([*args, "--fault-at", "sac:1:250"])  # that run's process is killed (SIGKILL) at step 250
+    progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("compare: ")]
 
     for algo in ("tdmpcpc2", "sac"):
         for seed in (0, 1):
@@ -68,6 +85,26 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path):
     mtimes = {p: p.stat().st_mtime for p in out.glob("runs/*/*/evaluations.csv")}
     assert main(args) == table  # finished runs are not rerun; the same report again
     assert {p: p.stat().st_mtime for p in mtimes} == mtimes
+
+    # Progress while it ran (issue 20): a line per attempt, per evaluation and per finished run.
+    assert progress[0] == ("compare: 4 runs on a local Ray instance; a line per evaluation below, each run's training "
+                           "log in runs/NAME/seed_S/stdout.log")
+    for algo in ("tdmpcpc2", "sac"):
+        for seed in (0, 1):
+            lines = [line.split(": ", 2)[2] for line in progress if line.startswith(f"compare: {algo} seed_{seed}: ")]
+            evaluations = [line for line in lines if " steps (" in line]
+            assert [line.split(" steps")[0] for line in evaluations] == ["150/300", "300/300"], lines
+            assert re.fullmatch(r"150/300 steps \(50 %\), eval return -\d+\.\d, about \dm\d\ds left", evaluations[0])
+            assert re.fullmatch(r"300/300 steps \(100 %\), eval return -\d+\.\d", evaluations[1])
+            attempts = ["attempt 1 starts (300 steps)"] + (["attempt 2 resumes from step 200 (300 steps)"]
+                                                           if (algo, seed) == ("sac", 1) else [])
+            assert [line for line in lines if line.startswith("attempt")] == attempts
+            assert re.fullmatch(rf"done, 300 steps in \dm\d\ds \({len(attempts)} attempts?\)", lines[-1])
+            # The run's log carries SB3's metrics (it used to hold only the hyperparameters).
+            log = (out / "runs" / algo / f"seed_{seed}" / "stdout.log").read_text()
+            for key in ("| rollout/", "ep_rew_mean", "| train/", "consistency_loss" if algo == "tdmpcpc2" else "actor_loss",
+                        "| eval/", "mean_reward"):
+                assert key in log, (algo, seed, key)
 
 
 def test_interval_estimates_are_iqm_and_mean_with_cis():
@@ -247,3 +284,140 @@ def test_threads_per_run_share_the_cores(monkeypatch):
     assert default_threads(None, 40, cluster=False) == 1  # more runs than cores: one thread each
     assert default_threads(8, 3, cluster=False) == 2
     assert default_threads(None, 2, cluster=True) == 1  # a cluster's cores are not known here
+
+
+def _ray_cli() -> str | None:
+    """The ``ray`` command: on PATH, or beside this Python (a virtual environment that is not activated)."""
+    beside = Path(sys.executable).parent / "ray"
+    return shutil.which("ray") or (str(beside) if beside.is_file() else None)
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.mark.skipif(_ray_cli() is None, reason="no `ray` command (pip install 'ray[default]')")
+def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
+    """README.md's local cluster (Ray's default token authentication, nodes on 127.0.0.1), joined by --address."""
+    ray, port = _ray_cli(), _free_port()
+    env = {key: value for key, value in os.environ.items() if key not in ("RAY_AUTH_MODE", "RAY_ADDRESS")}
+    env.update(RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_USAGE_STATS_ENABLED="0", OMP_NUM_THREADS="1")
+    temp_dir = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # short: Ray's socket paths must stay under 108 bytes
+    node = ["--num-cpus=1", "--node-ip-address=127.0.0.1", "--object-store-memory=100000000", "--block"]
+    nodes: list[subprocess.Popen] = []
+
+    def start(*args: str) -> None:  # its own process group: killed as a whole below, and nothing else
+        with open(tmp_path / f"node_{len(nodes)}.log", "w") as log:
+            nodes.append(subprocess.Popen([ray, "start", *args, *node], env=env, stdout=log, stderr=subprocess.STDOUT,
+                                          start_new_session=True))
+
+    def wait_until(ready: Callable[[], bool], seconds: float = 90) -> bool:
+        deadline = time.monotonic() + seconds
+        while not ready() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        return ready()
+
+    def started(index: int) -> bool:  # `ray start` has brought the node up (cheaper to poll than `ray status`)
+        log = tmp_path / f"node_{index}.log"
+        return nodes[index].poll() is None and log.exists() and "Ray runtime started" in log.read_text()
+
+    def listening(port: int) -> bool:  # the head's GCS accepts connections
+        with socket.socket() as sock:
+            return sock.connect_ex(("127.0.0.1", port)) == 0
+
+    def alive_nodes() -> int:
+        status = subprocess.run([ray, "status", f"--address=127.0.0.1:{port}"], env=env, capture_output=True,
+                                text=True, timeout=60)
+        return status.stdout.count(" node_") if status.returncode == 0 else 0
+
+    try:
+        start("--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp_dir}")
+        assert wait_until(lambda: listening(port)), (tmp_path / "node_0.log").read_text()[-3000:]
+        start(f"--address=127.0.0.1:{port}")  # it waits for the head's node itself
+        for index in (0, 1):
+            assert wait_until(lambda: started(index)), (tmp_path / f"node_{index}.log").read_text()[-3000:]
+        assert wait_until(lambda: alive_nodes() == 2, seconds=30)  # registered with the head
+
+        conf = tmp_path / "conf"
+        conf.mkdir()
+        (conf / "sac.yml").write_text(TINY_SAC)
+        out = tmp_path / "out"
+        command = [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--env", "Pendulum-v1", "--algos", "sac", "--seeds", "2",
+                   "--timesteps", "200", "--eval-freq", "100", "--eval-episodes", "1", "--out", str(out),
+                   "--conf-dir", str(conf), "--address", f"127.0.0.1:{port}", "--bootstrap-reps", "20"]
+        result = subprocess.run(command, env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-3000:]
+        lines = result.stdout.splitlines()
+        assert lines[0] == (f"compare: 2 runs on the Ray cluster at 127.0.0.1:{port}; a line per evaluation below, "
+                            "each run's training log in runs/NAME/seed_S/stdout.log")
+        for seed in (0, 1):
+            assert f"compare: sac seed_{seed}: 200/200 steps (100 %)" in result.stdout
+        # The two runs (one CPU each) ran at once, one on each node.
+        where = {json.loads((out / "runs" / "sac" / f"seed_{seed}" / "run.json").read_text())["attempts"][0]["node"]
+                 for seed in (0, 1)}
+        assert len(where) == 2 and all("(Ray node " in name for name in where), where
+        assert "| sac | 2 | 200 |" in result.stdout
+
+        # Without the token, the driver is refused with the fix (Ray's own message, and where the steps are).
+        no_token = {key: value for key, value in env.items() if key != "RAY_AUTH_TOKEN"}
+        no_token["HOME"] = str(tmp_path)  # no ~/.ray/auth_token either
+        result = subprocess.run([*command, "--out", str(tmp_path / "out2")], env=no_token, cwd=ROOT, capture_output=True,
+                                text=True, timeout=120)
+        assert result.returncode != 0
+        error = result.stderr.strip().splitlines()[-1]
+        assert error.startswith(f"compare: error: --address 127.0.0.1:{port}: could not join the Ray cluster: ")
+        assert "RAY_AUTH_TOKEN" in error and 'README.md, "Ray cluster"' in error
+    finally:  # not `ray stop`, which would also stop any other Ray node of this machine
+        for process in nodes:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def test_progress_lines_follow_the_run_folders(tmp_path):
+    """ProgressReporter on hand-written run folders: attempts, evaluations with the time left, resumes, the end;
+    what a folder held before (a run being extended) is not reported again."""
+    from sb3_tdmpc_pc2.compare import ProgressReporter
+
+    run, extended = tmp_path / "runs" / "tdmpcpc2" / "seed_0", tmp_path / "runs" / "sac" / "seed_1"
+    for folder in (run, extended):
+        folder.mkdir(parents=True)
+
+    def write(folder, attempt, start, steps, seconds, rows, done=False):
+        (folder / "progress.json").write_text(json.dumps(
+            {"attempt": attempt, "start_step": start, "started": 1000.0, "timesteps": 1000, "steps": steps,
+             "time": 1000.0 + seconds}))
+        (folder / "evaluations.csv").write_text("timesteps,mean_reward\n" + "".join(f"{s},{r}\n" for s, r in rows))
+        attempts = [{"seconds": 30.0}] * attempt
+        (folder / "run.json").write_text(json.dumps({"done": done, "steps": steps, "attempts": attempts}))
+
+    write(extended, 1, 0, 500, 10, [(250, -5.0), (500, -4.0)], done=False)  # finished at 500, now extended to 1000
+    lines: list[str] = []
+    reporter = ProgressReporter([str(run), str(extended)], write=lines.append)
+    reporter.poll()
+    assert lines == []  # nothing new anywhere
+    write(run, 1, 0, 0, 0, [])
+    reporter.poll()
+    write(run, 1, 0, 250, 50, [(250, -300.25)])
+    reporter.poll()
+    write(run, 2, 200, 200, 0, [])  # killed after 250, resumed from the checkpoint at 200
+    write(run, 2, 200, 500, 30, [(500, -200.0)])  # (the monitor sees both at once)
+    reporter.poll()
+    write(run, 2, 200, 1000, 80, [(500, -200.0), (1000, -100.0)], done=True)
+    write(extended, 2, 500, 1000, 60, [(250, -5.0), (500, -4.0), (1000, -3.0)], done=True)
+    reporter.poll()
+    reporter.poll()  # nothing twice
+    assert lines == [
+        "compare: tdmpcpc2 seed_0: attempt 1 starts (1000 steps)",
+        "compare: tdmpcpc2 seed_0: 250/1000 steps (25 %), eval return -300.2, about 2m30s left",
+        "compare: tdmpcpc2 seed_0: attempt 2 resumes from step 200 (1000 steps)",
+        "compare: tdmpcpc2 seed_0: 500/1000 steps (50 %), eval return -200.0, about 0m50s left",
+        "compare: tdmpcpc2 seed_0: 1000/1000 steps (100 %), eval return -100.0",
+        "compare: tdmpcpc2 seed_0: done, 1000 steps in 1m00s (2 attempts)",
+        "compare: sac seed_1: attempt 2 resumes from step 500 (1000 steps)",
+        "compare: sac seed_1: 1000/1000 steps (100 %), eval return -3.0",
+        "compare: sac seed_1: done, 1000 steps in 1m00s (2 attempts)",
+    ]

@@ -174,3 +174,93 @@ def test_readme_paths_resolve_in_a_clone():
              if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
     assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
     assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
+
+
+# ---------------------------------------------------------------------------------------------- issue 20
+def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
+    # The issue's call: 300 steps of buffer for windows of 3 + 512 steps; it used to learn 600 steps with 0 updates.
+    message = (r"batch_size=512 needs 515 steps \(horizon 3 \+ batch_size / n_envs\), but buffer_size=300 keeps 300, "
+               r"so no update would ever run\. Use buffer_size >= 515 or batch_size <= 297\.")
+    with pytest.raises(ValueError, match=message):
+        TDMPCPC2("Pendulum-v1", preset="cpu-demo", buffer_size=300, batch_size=512, learning_starts=200, pretrain_steps=5)
+    # Fits with one env, not with 8: each env's stream keeps buffer_size // n_envs steps.
+    kwargs = {**tiny_kwargs, "buffer_size": 30}  # batch_size 16, horizon 3
+    TDMPCPC2("Pendulum-v1", **kwargs).save(tmp_path / "m")
+    eight = (r"batch_size=16 needs 5 steps per env \(n_envs=8\) .* but buffer_size=30 keeps 4 per env \(n_envs=8\), .* "
+             r"Use buffer_size >= 40 or batch_size <= 8 or fewer envs\.")
+    with pytest.raises(ValueError, match=eight):
+        TDMPCPC2.load(tmp_path / "m.zip", env=make_vec_env("Pendulum-v1", n_envs=8))
+    predictor = TDMPCPC2.load(tmp_path / "m.zip", buffer_size=1)  # SB3's idiom to load for predict only: no env
+    assert predictor.predict(np.zeros(3, np.float32))[0].shape == (1,)
+    with pytest.raises(ValueError, match=r"batch_size=16 needs 19 steps .* but buffer_size=1 keeps 4, "):
+        predictor.set_env(make_vec_env("Pendulum-v1"))  # to learn: refused
+    model = TDMPCPC2.load(tmp_path / "m.zip")
+    model.batch_size = 64  # changed after construction (set_env keeps n_envs): refused when the env is set
+    with pytest.raises(ValueError, match=r"batch_size=64 needs 67 steps .* Use buffer_size >= 67 or batch_size <= 27\."):
+        model.set_env(make_vec_env("Pendulum-v1"))
+
+
+def _headless_child_env() -> dict[str, str]:
+    """This process's environment without a display and without ``MUJOCO_GL``, as on a fresh headless machine."""
+    unset = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")
+    return {key: value for key, value in os.environ.items() if key not in unset}
+
+
+def test_h1hand_renders_headless_in_a_fresh_process():
+    """Without ``MUJOCO_GL`` h1hand picks EGL (else OSMesa) itself, as DMC does; it used to need a DMC env first."""
+    import ctypes.util
+
+    if not (ctypes.util.find_library("EGL") or ctypes.util.find_library("OSMesa")):
+        pytest.skip("neither libEGL nor libOSMesa is installed (apt libegl1 or libosmesa6)")
+    code = ("import os, sys, gymnasium as gym, envs\n"
+            "env = gym.make('h1hand-run', render_mode='rgb_array', width=64, height=48)\n"
+            "env.reset(seed=0)\n"
+            "frame = env.render()\n"
+            "print(frame.shape, frame.std() > 0, os.environ['MUJOCO_GL'], 'dm_control' in sys.modules)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                            env=_headless_child_env())
+    assert result.returncode == 0, result.stderr[-2000:]
+    shape, varied, backend, dm_control = result.stdout.strip().rsplit(" ", 3)
+    assert (shape, varied, dm_control) == ("(48, 64, 3)", "True", "False") and backend in ("egl", "osmesa")
+
+    # mujoco imported first chose GLFW (a display): a clear error with the fix, not mujoco's FatalError.
+    code = "import mujoco\n" + code
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                            env=_headless_child_env())
+    assert result.returncode != 0
+    assert result.stderr.strip().splitlines()[-1].startswith(
+        "RuntimeError: mujoco was imported before a headless OpenGL backend was chosen"), result.stderr[-2000:]
+    assert "Set MUJOCO_GL=egl (or osmesa) before Python starts" in result.stderr
+
+
+def test_unknown_keywords_name_the_class_and_the_closest_names(tmp_path, tiny_kwargs):
+    from sb3_tdmpc_pc2.keywords import UnknownKeywordError
+
+    with pytest.raises(TypeError, match=r"^TDMPCPC2 got an unknown keyword 'horizn'\. Did you mean 'horizon'\?$"):
+        TDMPCPC2("Pendulum-v1", horizn=3)
+    with pytest.raises(UnknownKeywordError, match=r"^TDMPC2 got an unknown keyword 'prior_cof'\. Did you mean "
+                                                  r"'prior_coef' or 'reward_coef'\?"):
+        TDMPC2("Pendulum-v1", preset="cpu-demo", prior_cof=0.5)
+    with pytest.raises(UnknownKeywordError, match=r"'latent_dim': it is a key of policy_kwargs; pass "
+                                                  r"policy_kwargs=dict\(latent_dim=\.\.\.\)"):
+        TDMPCPC2("Pendulum-v1", latent_dim=32)
+    with pytest.raises(UnknownKeywordError, match=r"'zzz'; its keywords are awac_lambda, batch_size, .*, vmin\.$"):
+        TDMPCPC2("Pendulum-v1", zzz=1)
+    TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
+    with pytest.raises(UnknownKeywordError, match=r"^TDMPCPC2\.load got an unknown keyword 'lerning_starts'\. "
+                                                  r"Did you mean 'learning_starts' or 'learning_rate'\?$"):
+        TDMPCPC2.load(tmp_path / "m.zip", lerning_starts=10)
+    assert TDMPCPC2.load(tmp_path / "m.zip", learning_starts=10, device="cpu").learning_starts == 10
+
+
+def test_load_and_set_env_take_an_env_id(tmp_path, tiny_kwargs):
+    TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
+    model = TDMPCPC2.load(tmp_path / "m.zip", env="Pendulum-v1")  # SB3 said "not a Gymnasium environment"
+    assert model.get_env().num_envs == 1 and model.get_env().get_attr("spec")[0].id == "Pendulum-v1"
+    model.learning_starts = 0
+    model.learn(5)
+    assert model.num_timesteps == 5
+    model.set_env("Pendulum-v1")
+    assert model.get_env().get_attr("spec")[0].id == "Pendulum-v1"
+    with pytest.raises(ValueError, match=r"The env 'MountainCarContinuous-v0' does not fit the model saved at"):
+        TDMPCPC2.load(tmp_path / "m.zip", env="MountainCarContinuous-v0")
