@@ -421,3 +421,20 @@ def test_progress_lines_follow_the_run_folders(tmp_path):
         "compare: sac seed_1: 1000/1000 steps (100 %), eval return -3.0",
         "compare: sac seed_1: done, 1000 steps in 1m00s (2 attempts)",
     ]
+
+
+def test_cpu_small_configs_cover_every_registered_env():
+    """``--conf-dir zoo_configs/cpu_small`` works for every env ID the project registers, and Pendulum-v1."""
+    import envs
+    from sb3_tdmpc_pc2.compare import _entry, resolve_algos
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    conf = CONFIG_DIR / "cpu_small"
+    names = ["tdmpcpc2", "tdmpc2", "tdmpc_bc", "tdmpc_bc_mean", "bc", "awac", "tdmpcpc2_mix", "tdmpc2_mix"]
+    resolved = resolve_algos(names, conf)
+    env_ids = [*envs.list_envs(), "Pendulum-v1"]
+    assert len(env_ids) > 60
+    for env_id in env_ids:
+        for name in names:
+            entry = _entry(resolved[name][1], env_id)
+            assert entry["batch_size"] == 64 and "latent_dim=32" in entry["policy_kwargs"], (name, env_id)
