@@ -16,8 +16,10 @@ rewrites the section between ``<!-- benchmark:start -->`` and ``<!-- benchmark:e
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import pathlib
 import platform
 import resource
 import shlex
@@ -26,7 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -47,6 +49,10 @@ PROBE_SHAPES = ((512, 512, 512), (768, 573, 512), (4096, 512, 512))
 LEARN_ENV = "cartpole-swingup"
 #: the paper's memory figure for a 1M-step h1hand buffer
 BUFFER_LIMIT_BYTES = 1.4e9
+#: name of the CPU configuration of ``zoo_configs/cpu_small`` in ``--compile-time`` specs and results
+CPU_SMALL = "cpu_small"
+#: the envs whose ``learn`` steps/s the cpu_small rows report, by their (obs, action) dims
+CPU_SMALL_LEARN_ENVS = {(5, 1): "cartpole-swingup", (151, 61): "h1hand-walk"}
 
 
 class SyntheticEnv(gym.Env):
@@ -262,6 +268,82 @@ def bench_config(
     return out
 
 
+def cpu_small_keywords() -> dict[str, Any]:
+    """The ``TDMPCPC2`` keywords of ``zoo_configs/cpu_small`` (the ``cpu-demo`` preset's architecture and MPPI
+    population, horizon 3, batch 64) that matter for speed."""
+    return {"preset": "cpu-demo"}
+
+
+def cpu_small_settings(model: TDMPCPC2) -> dict[str, Any]:
+    """The sizes of ``model`` in the reference agent's terms (:func:`~sb3_tdmpc_pc2.reference_agent.reference_config`)."""
+    size, config = model.policy.size, model.planner_config
+    return dict(latent_dim=size.latent_dim, mlp_dim=size.mlp_dim, enc_dim=size.enc_dim,
+                num_enc_layers=size.num_enc_layers, num_q=size.num_q, batch_size=model.batch_size,
+                horizon=config.horizon, iterations=config.iterations, num_samples=config.num_samples,
+                num_elites=config.num_elites, num_pi_trajs=config.num_pi_trajs)
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch threads, then restore the count."""
+    before = th.get_num_threads()
+    th.set_num_threads(n)
+    try:
+        yield
+    finally:
+        th.set_num_threads(before)
+
+
+def bench_cpu_small(
+    dims: tuple[int, int], device: th.device, probe: MatmulProbe, repeats: int, warmup: int, learn_steps: int,
+    reference_path: str | None = None,
+) -> dict[str, float]:
+    """The cpu_small configuration at one thread: our plan and update (eager and compiled) and, with
+    ``reference_path``, the reference agent's plan and update at the same configuration, timed in the same
+    way in the same process; ``learn`` steps/s on the env of :data:`CPU_SMALL_LEARN_ENVS` for these dims.
+
+    The plan is a training-time decision (``deterministic=False``) for one env, as collection makes it.
+    """
+    obs_dim, action_dim = dims
+    out: dict[str, float] = {}
+    with torch_threads(1):
+        for compiled in (False, True):
+            suffix = "_compiled" if compiled else "_eager"
+            if compiled:
+                _reset_compiler()
+            model = _build(obs_dim, action_dim, None, device, None, compile=compiled, **cpu_small_keywords())
+            policy = model.policy
+            obs = th.randn(1, obs_dim, device=device)
+            state = {"warm": th.zeros(1, model.horizon, action_dim, device=device)}
+
+            def act() -> None:
+                state["warm"] = policy.act(obs, state["warm"], deterministic=False).warm_start
+
+            policy.set_training_mode(False)
+            act()
+            out[f"plan_ms{suffix}"] = 1e3 * time_with_probe(act, probe, repeats, warmup).median_s
+            _fill(model.replay_buffer, 600)
+            policy.set_training_mode(True)
+            model._update(model.batch_size)
+            timing = time_with_probe(lambda: model._update(model.batch_size), probe, repeats, warmup)
+            out[f"update_ms{suffix}"] = 1e3 * timing.median_s
+            settings = cpu_small_settings(model)
+        if reference_path is not None:
+            from sb3_tdmpc_pc2.reference_agent import ReferenceAgent
+
+            reference = ReferenceAgent(pathlib.Path(reference_path), obs_dim, action_dim, settings)
+            out["reference_plan_ms"] = 1e3 * time_with_probe(reference.plan, probe, repeats, warmup).median_s
+            out["reference_update_ms"] = 1e3 * time_with_probe(reference.update, probe, repeats, warmup).median_s
+            reference_total = out["reference_plan_ms"] + out["reference_update_ms"]
+            for suffix in ("_eager", "_compiled"):
+                out[f"speedup{suffix}"] = reference_total / (out[f"plan_ms{suffix}"] + out[f"update_ms{suffix}"])
+        env = CPU_SMALL_LEARN_ENVS.get(dims)
+        if env is not None and learn_steps > 0:
+            learn = bench_learn(None, learn_steps, device, compile=True, env=env, **cpu_small_keywords())
+            out.update({f"learn_{key}": value for key, value in learn.items()})
+    return out
+
+
 def _reset_compiler() -> None:
     """Forget the graphs compiled for earlier models of this process: each model instance and shape
     costs recompilations, and one process benchmarking many would reach Dynamo's recompile limit
@@ -331,7 +413,7 @@ class _StepClock(BaseCallback):
 
 def bench_learn(
     model_size: int | None, steps: int, device: th.device, seed_steps: int = 300, warmup: int = 3,
-    compile: bool = False, **kwargs: Any,
+    compile: bool = False, env: str = LEARN_ENV, **kwargs: Any,
 ) -> dict[str, float]:
     """Env steps/s of ``learn`` on ``cartpole-swingup`` while planning and updating (UTD 1), set
     against the plan and update calls of the same steps.
@@ -351,7 +433,7 @@ def bench_learn(
     if model_size is not None:
         kwargs["model_size"] = model_size
     buffer_size = 2 * seed_steps + warmup + steps + 1000
-    model = TDMPCPC2(LEARN_ENV, learning_starts=seed_steps, pretrain_steps=2, buffer_size=buffer_size,
+    model = TDMPCPC2(env, learning_starts=seed_steps, pretrain_steps=2, buffer_size=buffer_size,
                      device=device, seed=0, policy_kwargs=policy_kwargs, **kwargs)
     seed_steps = max(seed_steps, model.horizon + model.batch_size + 10)
     if seed_steps + warmup + steps >= model.buffer_size:
@@ -362,7 +444,7 @@ def bench_learn(
     return clock.figures()
 
 
-def compile_seconds(model_size: int, obs_dim: int, action_dim: int, cache_dir: str, threads: int) -> dict[str, float]:
+def compile_seconds(model_size: int | str, obs_dim: int, action_dim: int, cache_dir: str, threads: int) -> dict[str, float]:
     """Seconds of the first (compiling) plan and update of a fresh process whose Inductor caches live
     in ``cache_dir``: a cold cache when the folder is new, a warm one when a process filled it before."""
     env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache_dir}
@@ -376,12 +458,15 @@ def _compile_time_child(spec: str) -> dict[str, float]:
     size, dims = spec.split(":")
     obs_dim, action_dim = _dims(dims)
     device = th.device("cpu")
-    model = _build(obs_dim, action_dim, int(size), device, 256, compile=True)
+    if size == CPU_SMALL:
+        model = _build(obs_dim, action_dim, None, device, None, compile=True, **cpu_small_keywords())
+    else:
+        model = _build(obs_dim, action_dim, int(size), device, 256, compile=True)
     obs, warm = th.randn(1, obs_dim), th.zeros(1, model.horizon, action_dim)
-    plan_s = _time_once(lambda: model.policy.act(obs, warm, deterministic=True), device)
+    plan_s = _time_once(lambda: model.policy.act(obs, warm, deterministic=False), device)
     _fill(model.replay_buffer, 600)
     model.policy.set_training_mode(True)
-    update_s = _time_once(lambda: model._update(256), device)
+    update_s = _time_once(lambda: model._update(model.batch_size), device)
     return {"plan_s": plan_s, "update_s": update_s}
 
 
@@ -461,11 +546,19 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--compile", choices=["off", "on", "both"], default=None,
                         help="measure eager, compiled (policy_kwargs compile=True) or both (default; off with --quick)")
     parser.add_argument("--compile-time", nargs="*", default=None, metavar="SIZE:OBSxACT",
-                        help="cold- and warm-cache compile time of these configs in fresh processes "
-                             "(default: 1:151x61 5:151x61; give none to skip)")
+                        help="cold- and warm-cache compile time of these configs in fresh processes; SIZE may be "
+                             "cpu_small (default: cpu_small:5x1 1:151x61 5:151x61; give none to skip)")
     parser.add_argument("--memory", default=None, metavar="SIZE:OBSxACT:STEPS",
                         help="peak RSS of a learn with a full buffer of STEPS synthetic steps (default "
                              "5:151x61:1000000, none with --quick; '' to skip)")
+    parser.add_argument("--cpu-small", type=_dims, nargs="*", default=None, metavar="OBSxACT",
+                        help="the cpu_small configuration at one thread for these dims: plan, update, the reference "
+                             "agent beside them (--reference-path) and learn steps/s (default 5x1 151x61; none with "
+                             "--quick; give none to skip)")
+    parser.add_argument("--reference-path", default=None, metavar="DIR",
+                        help="a checkout of the reference agent (DarthUtopian/tdmpc_square_public) to time beside ours")
+    parser.add_argument("--cpu-small-learn-steps", type=int, default=300,
+                        help="timed learn steps of the cpu_small rows after the seed phase (0 skips them)")
     parser.add_argument("--compile-time-child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", help="1 repeat, no warm-up (smoke test; figures are rough)")
@@ -475,7 +568,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     if args.quick:
         args.repeats, args.warmup, args.learn_steps = 1, 0, min(args.learn_steps, 3)
     if args.compile_time is None:
-        args.compile_time = [] if args.quick else ["1:151x61", "5:151x61"]
+        args.compile_time = [] if args.quick else [f"{CPU_SMALL}:5x1", "1:151x61", "5:151x61"]
+    if args.cpu_small is None:
+        args.cpu_small = [] if args.quick else [(5, 1), (151, 61)]
     if args.compile is None:
         args.compile = "off" if args.quick else "both"
     if args.memory is None:
@@ -533,13 +628,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 print(f"learn {key}: {entry['steps_per_s']:.2f} env steps/s, plan {entry['plan_ms']:.1f} ms + update "
                       f"{entry['update_ms']:.1f} ms per step: {entry['fraction_of_bound']:.2f} of 1/(plan + update), "
                       f"{entry['plan_update_share']:.2f} of the time in them")
+    cpu_small: dict[str, dict[str, float]] = {}
+    for obs_dim, action_dim in args.cpu_small:
+        key = f"{obs_dim}x{action_dim}"
+        entry = cpu_small[key] = bench_cpu_small((obs_dim, action_dim), device, probe, args.repeats, args.warmup,
+                                                  args.cpu_small_learn_steps, args.reference_path)
+        line = ", ".join(f"{name} {value:.2f}" for name, value in entry.items()
+                         if name.endswith("_ms_eager") or name.endswith("_ms_compiled") or name.startswith("reference")
+                         or name.startswith("speedup") or name in ("learn_steps_per_s", "learn_fraction_of_bound"))
+        print(f"cpu_small {key} (1 thread): {line}")
     compile_times: dict[str, dict[str, float]] = {}
     for spec in args.compile_time:
         size, dims = spec.split(":")
+        threads = 1 if size == CPU_SMALL else th.get_num_threads()
         with tempfile.TemporaryDirectory(prefix="inductor-cache-") as cache:
-            cold = compile_seconds(int(size), *_dims(dims), cache, th.get_num_threads())
-            warm = compile_seconds(int(size), *_dims(dims), cache, th.get_num_threads())
-        compile_times[f"{size}M_{dims}"] = {"cold_plan_s": cold["plan_s"], "cold_update_s": cold["update_s"],
+            cold = compile_seconds(size if size == CPU_SMALL else int(size), *_dims(dims), cache, threads)
+            warm = compile_seconds(size if size == CPU_SMALL else int(size), *_dims(dims), cache, threads)
+        compile_times[f"{size}_{dims}" if size == CPU_SMALL else f"{size}M_{dims}"] = {"cold_plan_s": cold["plan_s"], "cold_update_s": cold["update_s"],
                                             "warm_plan_s": warm["plan_s"], "warm_update_s": warm["update_s"]}
         print(f"compile {size}M {dims}: cold plan {cold['plan_s']:.1f} s, update {cold['update_s']:.1f} s; "
               f"warm plan {warm['plan_s']:.1f} s, update {warm['update_s']:.1f} s")
@@ -564,6 +669,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "matmul_gflops_run_median": statistics.median(probe.samples),
         "configs": configs,
         "learn": learn,
+        "cpu_small": cpu_small,
+        "reference_path": args.reference_path,
         "compile_seconds": compile_times,
         "learn_memory": memory,
         "peak_rss_mb": peak_rss_mb(),
@@ -623,6 +730,9 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
             lines.append(f"| `{key}` | {e['steps_per_s']:.2f} | {e['plan_ms'] + e['update_ms']:.0f}{isolated_text} | "
                          f"{e['plan_update_bound']:.2f} | {e['fraction_of_bound']:.2f} | {e['plan_update_share']:.2f} |")
         lines.append("")
+    small = results.get("cpu_small") or {}
+    if small:
+        lines += cpu_small_rows(small)
     for key, t in results["compile_seconds"].items():
         lines.append(f"- compile time `{key}` (first plan; first update): cold cache {t['cold_plan_s']:.0f} s; "
                      f"{t['cold_update_s']:.0f} s, warm cache {t['warm_plan_s']:.0f} s; {t['warm_update_s']:.0f} s")
@@ -637,6 +747,27 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
                      f"steps ({within} the paper's 1.4 GB)")
     lines.append(f"- peak RSS of the benchmark process: {results['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)
+
+
+def cpu_small_rows(small: dict[str, dict[str, float]]) -> list[str]:
+    """The markdown table of the cpu_small rows (ours, the reference, the speed-up; learn steps/s)."""
+    lines = ["| cpu_small, 1 thread | plan ms | update ms | reference plan ms | reference update ms "
+             "| speed-up of plan + update |", "|---|---:|---:|---:|---:|---:|"]
+    for dims, e in small.items():
+        for mode in ("compiled", "eager"):
+            reference = [f"{e['reference_plan_ms']:.1f}", f"{e['reference_update_ms']:.1f}",
+                         f"{e[f'speedup_{mode}']:.1f}×"] if "reference_plan_ms" in e else ["–", "–", "–"]
+            lines.append(f"| `{dims}` {mode} | {e[f'plan_ms_{mode}']:.2f} | {e[f'update_ms_{mode}']:.2f} | "
+                         + " | ".join(reference) + " |")
+    lines += ["", "| cpu_small `learn`, 1 thread, compiled | env steps/s | plan + update ms per step | 1 / (plan + update) "
+              "| fraction | time in plan + update |", "|---|---:|---:|---:|---:|---:|"]
+    for dims, e in small.items():
+        if "learn_steps_per_s" in e:
+            env = CPU_SMALL_LEARN_ENVS.get(_dims(dims), dims)
+            lines.append(f"| `{env}` | {e['learn_steps_per_s']:.0f} | {e['learn_plan_ms'] + e['learn_update_ms']:.2f} | "
+                         f"{e['learn_plan_update_bound']:.0f} | {e['learn_fraction_of_bound']:.2f} | "
+                         f"{e['learn_plan_update_share']:.2f} |")
+    return [*lines, ""]
 
 
 def write_markdown(path: str, results: dict[str, Any], command: str) -> None:
