@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_v
 
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.buffer import RANDOM_ACTION_STD, PlannerReplayBuffer, TrajectorySamples
-from sb3_tdmpc_pc2.compile import cxx_compiler_available, maybe_compile
+from sb3_tdmpc_pc2.compile import cache_is_warm, cxx_compiler_available, mark_cache_warm, maybe_compile
 from sb3_tdmpc_pc2.keywords import UnknownKeywordError, checks_keywords, keyword_names
 from sb3_tdmpc_pc2.losses import (
     PolicyLoss,
@@ -48,8 +48,11 @@ from sb3_tdmpc_pc2.train_step import AdamGroup, adam_groups, fused_adam_supporte
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
 
-#: ``compile="auto"`` (the default) compiles for a ``learn`` that plans at least this many steps.
+#: ``compile="auto"`` (the default) compiles for a ``learn`` that plans at least this many steps (a cold compile
+#: of the small CPU model takes about a minute and a half, and saves ~13 ms per step; BENCHMARKS.md) ...
 AUTO_COMPILE_MIN_STEPS = 10_000
+#: ... or this many, when an earlier process compiled the same configuration into Inductor's cache (seconds).
+AUTO_COMPILE_MIN_STEPS_WARM = 1_000
 
 
 def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
@@ -452,10 +455,19 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     def _compile_pays(self) -> bool:
         """Whether ``compile="auto"`` compiles for this ``learn``: on CPU (where it was measured faster, see
-        BENCHMARKS.md), with a C++ compiler for Inductor, and at least :data:`AUTO_COMPILE_MIN_STEPS`
-        planned steps ahead, so that the compile time (a few minutes on a cold cache) is paid back."""
+        BENCHMARKS.md), with a C++ compiler for Inductor, and enough planned steps ahead to pay the compile
+        time back: :data:`AUTO_COMPILE_MIN_STEPS` on a cold cache, :data:`AUTO_COMPILE_MIN_STEPS_WARM` when
+        this configuration was compiled into Inductor's cache before."""
         planned = self._total_timesteps - max(self.num_timesteps, self.learning_starts)
-        return self.device.type == "cpu" and planned >= AUTO_COMPILE_MIN_STEPS and cxx_compiler_available()
+        needed = AUTO_COMPILE_MIN_STEPS_WARM if cache_is_warm(self._compile_signature()) else AUTO_COMPILE_MIN_STEPS
+        return self.device.type == "cpu" and planned >= needed and cxx_compiler_available()
+
+    def _compile_signature(self) -> tuple[Any, ...]:
+        """What the compiled graphs depend on: shapes, sizes, settings (not the weights)."""
+        return (
+            type(self).__name__, self.observation_space.shape, self.action_space.shape, self.n_envs, self.batch_size,
+            self.policy.size, self.planner_config, self.policy_objective, self.num_bins, str(self.device),
+        )
 
     def _reset_rollout_state(self) -> None:
         self._warm_start: th.Tensor | None = None
@@ -634,6 +646,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if progress is not None:
             progress.close()
         self.policy.set_training_mode(False)
+        if self._compiled and not getattr(self, "_cache_marked", False):
+            mark_cache_warm(self._compile_signature())  # the decision and the update have compiled by now
+            self._cache_marked = True
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
@@ -823,6 +838,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             "_objective",
             "_fused_step",
             "_adam_groups",
+            "_cache_marked",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import os
+import pathlib
 import shutil
 import warnings
 from collections.abc import Hashable
@@ -21,6 +23,34 @@ import torch as th
 
 F = TypeVar("F", bound=Callable[..., Any])
 _NO_KEY: Hashable = object()  #: no guard key: Dynamo checks its guards at every call
+
+
+def inductor_cache_dir() -> pathlib.Path:
+    """Inductor's on-disk cache folder (``TORCHINDUCTOR_CACHE_DIR``, default ``/tmp/torchinductor_$USER``)."""
+    from torch._inductor.runtime.cache_dir_utils import cache_dir
+
+    return pathlib.Path(cache_dir())
+
+
+def _marker(signature: Hashable) -> pathlib.Path:
+    digest = hashlib.sha256(repr((th.__version__, signature)).encode()).hexdigest()[:24]
+    return inductor_cache_dir() / "sb3_tdmpc_pc2" / f"{digest}.compiled"
+
+
+def cache_is_warm(signature: Hashable) -> bool:
+    """Whether a process compiled the graphs of ``signature`` (a configuration's shapes and settings) into
+    Inductor's cache before (:func:`mark_cache_warm`): compiling again then costs seconds, not minutes."""
+    return _marker(signature).exists()
+
+
+def mark_cache_warm(signature: Hashable) -> None:
+    """Record that the graphs of ``signature`` are in Inductor's cache (best effort: a read-only cache is fine)."""
+    marker = _marker(signature)
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    except OSError:
+        pass
 
 
 def cxx_compiler_available() -> bool:

@@ -248,8 +248,28 @@ def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
     assert model._compiled
     # the whole update as one function, and the whole decision (encode, plan, sample)
     assert {name for name, enabled in compiled if enabled} == {"_fused_update", "planned_action"}
+    # a configuration compiled into Inductor's cache before compiles for much shorter runs
+    warm = TDMPCPC2("Pendulum-v1", preset="cpu-demo", learning_starts=100)
+    monkeypatch.setattr(algorithm_module, "cache_is_warm", lambda signature: True)
+    warm._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS_WARM - 1)
+    assert not warm._compiled
+    warm._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS_WARM)
+    assert warm._compiled
     forced = TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile=False))
     forced._setup_learn(10 * algorithm_module.AUTO_COMPILE_MIN_STEPS)
     assert not forced._compiled
     with pytest.raises(ValueError, match="compile must be True, False or 'auto'"):
         TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile="yes"))
+
+
+def test_warm_cache_marker_round_trips_per_configuration(tmp_path, monkeypatch):
+    from sb3_tdmpc_pc2.compile import cache_is_warm, mark_cache_warm
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    model = TDMPCPC2("Pendulum-v1", preset="cpu-demo")
+    signature = model._compile_signature()
+    assert not cache_is_warm(signature)
+    mark_cache_warm(signature)
+    assert cache_is_warm(signature)
+    other = TDMPCPC2("Pendulum-v1", preset="cpu-demo", batch_size=32)
+    assert not cache_is_warm(other._compile_signature())  # another shape compiles anew
