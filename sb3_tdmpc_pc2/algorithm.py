@@ -526,7 +526,14 @@ class TDMPCPC2(OffPolicyAlgorithm):
         """The training rollout's (action, behaviour mean, behaviour std): planned, or pi's for the envs
         whose episode was drawn for the nominal policy (``nominal_policy_prob``)."""
         starts = self._episode_starts_rollout
-        if self.nominal_policy_prob > 0 and starts.any():
+        if self.nominal_policy_prob == 0:  # every env plans: one call, no per-env bookkeeping
+            decision = self.policy.act(obs, self._warm_start, starts, deterministic=False)
+            self._warm_start = decision.warm_start
+            scaled, mean, std = (value.cpu().numpy() for value in decision[:3])
+            self._pi_collected_log.append(0.0)
+            self._plan_std_log.append(float(std.mean()))
+            return scaled, mean, std
+        if starts.any():
             draw = np.random.random_sample(self.n_envs) < self.nominal_policy_prob
             self._pi_episodes = np.where(starts, draw, self._pi_episodes)
         by_pi = self._pi_episodes

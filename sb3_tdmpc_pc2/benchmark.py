@@ -296,18 +296,19 @@ def torch_threads(n: int) -> Iterator[None]:
 
 def bench_cpu_small(
     dims: tuple[int, int], device: th.device, probe: MatmulProbe, repeats: int, warmup: int, learn_steps: int,
-    reference_path: str | None = None,
+    reference_path: str | None = None, modes: Sequence[bool] = (False, True),
 ) -> dict[str, float]:
     """The cpu_small configuration at one thread: our plan and update (eager and compiled) and, with
     ``reference_path``, the reference agent's plan and update at the same configuration, timed in the same
     way in the same process; ``learn`` steps/s on the env of :data:`CPU_SMALL_LEARN_ENVS` for these dims.
 
     The plan is a training-time decision (``deterministic=False``) for one env, as collection makes it.
+    ``modes``: eager (``False``) and/or compiled (``True``).
     """
     obs_dim, action_dim = dims
     out: dict[str, float] = {}
     with torch_threads(1):
-        for compiled in (False, True):
+        for compiled in modes:
             suffix = "_compiled" if compiled else "_eager"
             if compiled:
                 _reset_compiler()
@@ -335,7 +336,7 @@ def bench_cpu_small(
             out["reference_plan_ms"] = 1e3 * time_with_probe(reference.plan, probe, repeats, warmup).median_s
             out["reference_update_ms"] = 1e3 * time_with_probe(reference.update, probe, repeats, warmup).median_s
             reference_total = out["reference_plan_ms"] + out["reference_update_ms"]
-            for suffix in ("_eager", "_compiled"):
+            for suffix in ("_compiled" if compiled else "_eager" for compiled in modes):
                 out[f"speedup{suffix}"] = reference_total / (out[f"plan_ms{suffix}"] + out[f"update_ms{suffix}"])
         env = CPU_SMALL_LEARN_ENVS.get(dims)
         if env is not None and learn_steps > 0:
@@ -754,7 +755,7 @@ def cpu_small_rows(small: dict[str, dict[str, float]]) -> list[str]:
     lines = ["| cpu_small, 1 thread | plan ms | update ms | reference plan ms | reference update ms "
              "| speed-up of plan + update |", "|---|---:|---:|---:|---:|---:|"]
     for dims, e in small.items():
-        for mode in ("compiled", "eager"):
+        for mode in (m for m in ("compiled", "eager") if f"plan_ms_{m}" in e):
             reference = [f"{e['reference_plan_ms']:.1f}", f"{e['reference_update_ms']:.1f}",
                          f"{e[f'speedup_{mode}']:.1f}×"] if "reference_plan_ms" in e else ["–", "–", "–"]
             lines.append(f"| `{dims}` {mode} | {e[f'plan_ms_{mode}']:.2f} | {e[f'update_ms_{mode}']:.2f} | "

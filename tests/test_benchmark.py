@@ -129,3 +129,30 @@ def test_peak_rss_of_learn_with_a_full_buffer_in_a_fresh_process():
     memory = benchmark.learn_peak_rss_mb(1, 6, 2, 3000, threads=1)
     assert memory["buffer_bytes_per_step"] == 4 * (6 + 3 * 2 + 1) + 2
     assert memory["peak_rss_mb"] > memory["buffer_gb"] * 1e3
+
+
+def test_cpu_small_row_eager_with_its_learn_figure():
+    probe = benchmark.MatmulProbe(th.device("cpu"))
+    row = benchmark.bench_cpu_small((5, 1), th.device("cpu"), probe, repeats=1, warmup=0, learn_steps=3,
+                                    modes=(False,))
+    assert row["plan_ms_eager"] > 0 and row["update_ms_eager"] > 0 and "reference_plan_ms" not in row
+    assert 0 < row["learn_plan_update_share"] <= 1 and row["learn_steps_per_s"] > 0
+    text = "\n".join(benchmark.cpu_small_rows({"5x1": row}))
+    assert "| `5x1` eager |" in text and "| `cartpole-swingup` |" in text and "compiled" not in text.split("\n")[2]
+
+
+def test_reference_agent_configuration_and_path_errors(tmp_path):
+    from sb3_tdmpc_pc2.reference_agent import find_reference_package, reference_config
+
+    settings = dict(latent_dim=32, mlp_dim=64, enc_dim=64, num_enc_layers=2, num_q=2, batch_size=64, horizon=3,
+                    iterations=3, num_samples=64, num_elites=8, num_pi_trajs=4)
+    # the reference adds 2 iterations itself for action_dim >= 20: both agents then plan with 3
+    assert reference_config(151, 61, settings).iterations == 1
+    assert reference_config(5, 1, settings).iterations == 3
+    cfg = reference_config(5, 1, settings)
+    assert cfg.obs_shape == {"state": (5,)} and cfg.bin_size == pytest.approx(0.2) and cfg.actor_mode == "residual"
+    with pytest.raises(ValueError, match="tdmpc_square_public"):
+        find_reference_package(tmp_path)
+    (tmp_path / "tdmpc_square" / "tdmpc_square").mkdir(parents=True)
+    (tmp_path / "tdmpc_square" / "tdmpc_square" / "tdmpc_square.py").write_text("")
+    assert find_reference_package(tmp_path) == tmp_path / "tdmpc_square"
