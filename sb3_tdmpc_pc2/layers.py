@@ -44,6 +44,11 @@ class _MishFunction(th.autograd.Function):
 
 def mish(x: th.Tensor) -> th.Tensor:
     """``x * tanh(softplus(x))``, equal to ``F.mish`` within float rounding, faster on CPU."""
+    if th.compiler.is_compiling():
+        # Inductor fuses the plain formula and derives its backward itself; a custom autograd.Function
+        # would also keep the compiled update out of AOTAutograd's cache (a warm start retraces it).
+        e = x.clamp(max=20.0).exp()
+        return x - 2.0 * x * ((e + 1.0).square() + 1.0).reciprocal()
     if th.is_grad_enabled() and x.requires_grad:
         return _MishFunction.apply(x)
     # No clamp needed here: an overflow to inf gives r = 0, i.e. mish(x) = x, as it should.
