@@ -1,7 +1,15 @@
-"""The robot's collision model: primitives in place of HumanoidBench's mesh collision hulls.
+"""The robot's collision model: upstream's convex hulls, or primitives fitted to them.
 
-Upstream collides 28 of its 90 robot collision geoms as meshes (through their convex hulls). The meshes cannot
-ship, so each becomes one primitive fitted to the hull's bounding box as the figures give it (in the geom frame,
+Upstream collides 28 of its 90 robot collision geoms as meshes: the pelvis, torso, hip roll / pitch, knee, ankle,
+shoulder pitch / roll / yaw and elbow links and the ten distal finger and thumb links. MuJoCo collides a mesh
+geom through the convex hull of its vertices, so each of them is built here as a mesh of its hull's vertices
+(``collision_hulls.npz``, written by :mod:`envs.h1hand.extract_hulls` from HumanoidBench's published hull
+figures), placed by the geom pose the figures give in the same compiled frame. MuJoCo recentres the new mesh on
+its own centroid and moves the geom frame to match, so the hull sits where upstream's does in its body, and
+collides as upstream's (``collision="hull"``, the default).
+
+``collision="primitive"`` (not the default, and not faster: see BENCHMARKS.md) is the earlier model, in which
+each hull becomes one primitive fitted to the hull's bounding box as the figures give it (in the geom frame,
 which MuJoCo aligns with the mesh's principal axes, and in the body frame):
 
 - the feet: a box whose underside is the hull's flat sole (0.29 x 0.027 m at z = -0.07 in the ankle frame),
@@ -14,22 +22,24 @@ which MuJoCo aligns with the mesh's principal axes, and in the body frame):
   tilted in their geom-frame boxes, so such a capsule would stand 1-5 cm out of the body-frame box, into the
   hip and the chair; their capsules are the largest that also lie in the body-frame box (thinner or shorter, and moved).
 
-Measured against upstream's hulls (volume overlap, intersection over union), this rule gives 0.6-0.84 per link,
-where the plain boxes give 0.44-0.74 and overshoot the hull at every corner (so they touch neighbouring links
-that upstream's hulls do not: a box torso touches both shoulder-roll links at rest). On identical states the
-robot's contacting body pairs then match upstream's in most states (see the README's parity section).
-The 62 primitive collision geoms (hip-yaw cylinders, the hands' boxes, capsules, cylinders and spheres) are
-kept as upstream has them.
+Measured against upstream's hulls (volume overlap, intersection over union), this rule gives 0.6-0.84 per link;
+a contact near a shape's boundary can then exist in one model only (see the README's parity section).
+In both models the 62 primitive collision geoms (hip-yaw cylinders, the hands' boxes, capsules, cylinders and
+spheres) are kept as upstream has them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 
+HULLS_PATH = Path(__file__).with_name("collision_hulls.npz")
+COLLISION_MODELS = ("hull", "primitive")
 HAND_PREFIXES = ("lh_", "rh_")
 FOOT_BODIES = ("left_ankle_link", "right_ankle_link")
 BOX_HULL_BODIES = ("pelvis",)
@@ -46,6 +56,28 @@ class Primitive:
     size: tuple[float, float, float]
     pos: tuple[float, float, float]
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Hull:
+    """A mesh collision geom as upstream's convex hull: the mesh's name and vertices (in the compiled mesh frame,
+    float32 as MuJoCo stores them) and the geom's pose in its body in that frame."""
+
+    mesh: str
+    vertices: np.ndarray
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+
+
+@lru_cache(maxsize=1)
+def hulls() -> dict[str, Hull]:
+    """The 28 hulls of ``collision_hulls.npz``, keyed by body (read once)."""
+    with np.load(HULLS_PATH) as arrays:
+        return {
+            str(body): Hull(str(mesh), arrays[f"vertices/{mesh}"], _vec(pos), tuple(float(q) for q in quat))  # type: ignore[arg-type]
+            for body, mesh, pos, quat in zip(
+                arrays["geom_body"], arrays["geom_mesh"], arrays["geom_pos"], arrays["geom_quat"], strict=True)
+        }
 
 
 def _quat_to_mat(quat: Any) -> np.ndarray:

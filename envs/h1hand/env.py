@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs._renderers import release_at_exit
+from envs.h1hand.collision import COLLISION_MODELS
 from envs.h1hand.scenes import build_model, keyframe_qpos
 from envs.h1hand.tasks import TASKS
 
@@ -32,6 +33,8 @@ class H1HandEnv(gym.Env):
     :param width: rendered image width
     :param height: rendered image height
     :param implementation: which implementation this is (ours; kept in the spec kwargs for clarity)
+    :param collision: the robot's collision model: ``"hull"`` (upstream's 28 convex mesh hulls, the default) or
+        ``"primitive"`` (primitives fitted to them; see :mod:`envs.h1hand.collision`)
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "implementation": IMPLEMENTATION}
@@ -45,6 +48,7 @@ class H1HandEnv(gym.Env):
         width: int = 480,
         height: int = 480,
         implementation: str = IMPLEMENTATION,
+        collision: str = "hull",
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"Unknown h1hand task {task!r}; choose one of {sorted(TASKS)}.")
@@ -54,12 +58,15 @@ class H1HandEnv(gym.Env):
             raise ValueError(f"This class is the {IMPLEMENTATION!r} implementation, not {implementation!r}.")
         if not isinstance(frame_skip, (int, np.integer)) or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}.")
+        if collision not in COLLISION_MODELS:
+            raise ValueError(f"Unknown collision model {collision!r}; choose one of {COLLISION_MODELS}.")
         if not reset_noise_scale >= 0:
             raise ValueError(f"reset_noise_scale must be non-negative, got {reset_noise_scale!r}.")
         self.task_name, self.render_mode = task, render_mode
         self.frame_skip, self.reset_noise_scale = int(frame_skip), float(reset_noise_scale)
         self.width, self.height = width, height
-        self.model = build_model(task)
+        self.collision = collision
+        self.model = build_model(task, collision)
         self.data = mujoco.MjData(self.model)
         self.task = TASKS[task](self.model)
         self.init_qpos = keyframe_qpos(task)

@@ -2,8 +2,8 @@
 
 Every body, joint, actuator, tendon, site and sensor is taken from ``figures.json`` (see
 :mod:`envs.h1hand.extract_figures`) in the upstream order, so ``qpos`` has 76 entries and ``qvel`` 75.
-The collision model is upstream's: the 90 collision geoms (mesh hulls replaced by fitted primitives, see
-:mod:`envs.h1hand.collision`) all have contype = conaffinity = 1, so any two of them collide unless they are on
+The collision model is upstream's: the 90 collision geoms (62 primitives and 28 meshes made of upstream's convex
+hulls, see :mod:`envs.h1hand.collision`) all have contype = conaffinity = 1, so any two of them collide unless they are on
 the same body, on a parent-child pair (MuJoCo's parent filter) or on one of the 4 excluded body pairs: 3722
 self-collision candidate pairs, and every scene geom. The hands use their own solref/solimp.
 """
@@ -18,14 +18,14 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from envs.h1hand.collision import collision_primitive, is_hand
+from envs.h1hand.collision import COLLISION_MODELS, collision_primitive, hulls, is_hand
 
 FIGURES_PATH = Path(__file__).with_name("figures.json")
 ROBOT_NQ, ROBOT_NV = 76, 75  # the robot's qpos / qvel entries, first in every scene
 
 # Position of the tracking camera relative to the robot's centre of mass (it looks at the centre of mass).
 TRACK_CAMERA_OFFSET = (-1.2, -3.2, 1.8)
-COLLISION_GROUP = 0  # drawn: no visual meshes ship, the collision primitives are what a render shows
+COLLISION_GROUP = 0  # drawn: no visual meshes ship, the collision geoms are what a render shows
 
 _PRIMITIVES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
@@ -73,32 +73,37 @@ def _add_joint(body: mujoco.MjsBody, info: dict[str, Any]) -> None:
     )
 
 
-def _add_collision_geoms(bodies: dict[str, mujoco.MjsBody]) -> None:
+def _add_collision_geoms(spec: mujoco.MjSpec, bodies: dict[str, mujoco.MjsBody], collision: str) -> None:
     fig = figures()
-    collision = fig["collision"]
-    hulls = {hull["body"]: hull for hull in collision["mesh_hulls"]}
+    groups = fig["collision"]["groups"]
+    mesh_hulls = {hull["body"]: hull for hull in fig["collision"]["mesh_hulls"]}
+    convex = hulls() if collision == "hull" else {}
     for geom in fig["collision_geoms"]:
-        primitive = collision_primitive(geom, hulls, collision["foot_sole"])
         hand = is_hand(geom["body"])
-        params = collision["groups"]["hand" if hand else "body"]
-        bodies[geom["body"]].add_geom(
-            type=_PRIMITIVES[primitive.type],
-            size=list(primitive.size),
-            pos=list(primitive.pos),
-            quat=list(primitive.quat),
-            contype=1,
-            conaffinity=1,
-            condim=params["condim"],
-            friction=params["friction"],
-            solref=params["solref"],
-            solimp=params["solimp"],
-            group=COLLISION_GROUP,
-            rgba=_HAND_RGBA if hand else _ROBOT_RGBA,
-        )
+        params = groups["hand" if hand else "body"]
+        contact = dict(contype=1, conaffinity=1, condim=params["condim"], friction=params["friction"],
+                       solref=params["solref"], solimp=params["solimp"], group=COLLISION_GROUP,
+                       rgba=_HAND_RGBA if hand else _ROBOT_RGBA)
+        if geom["type"] == "mesh" and collision == "hull":
+            hull = convex[geom["body"]]
+            if spec.mesh(hull.mesh) is None:  # the four fingers of a hand share one mesh
+                spec.add_mesh(name=hull.mesh, uservert=hull.vertices.astype(np.float64).ravel().tolist())
+            bodies[geom["body"]].add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=hull.mesh, pos=list(hull.pos),
+                                          quat=list(hull.quat), **contact)
+            continue
+        primitive = collision_primitive(geom, mesh_hulls, fig["collision"]["foot_sole"])
+        bodies[geom["body"]].add_geom(type=_PRIMITIVES[primitive.type], size=list(primitive.size),
+                                      pos=list(primitive.pos), quat=list(primitive.quat), **contact)
 
 
-def add_robot(spec: mujoco.MjSpec) -> None:
-    """Add the H1-hand robot (bodies, joints, geoms, sites, tendons, actuators, sensors) to ``spec``."""
+def add_robot(spec: mujoco.MjSpec, collision: str = "hull") -> None:
+    """Add the H1-hand robot (bodies, joints, geoms, sites, tendons, actuators, sensors) to ``spec``.
+
+    ``collision``: ``"hull"`` (upstream's convex hulls, the default) or ``"primitive"`` (primitives fitted to
+    them, see :mod:`envs.h1hand.collision`).
+    """
+    if collision not in COLLISION_MODELS:
+        raise ValueError(f"Unknown collision model {collision!r}; choose one of {COLLISION_MODELS}.")
     fig = figures()
     spec.compiler.degree = False  # the figures are in radians
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
@@ -107,7 +112,7 @@ def add_robot(spec: mujoco.MjSpec) -> None:
         bodies[info["name"]] = _add_body(bodies[info["parent"]], info)
     for info in sorted(fig["joints"], key=lambda j: j["qpos_index"]):
         _add_joint(bodies[info["body"]], info)
-    _add_collision_geoms(bodies)
+    _add_collision_geoms(spec, bodies, collision)
     site_sizes = fig["collision"]["site_sizes"]
     for info in fig["sites"]:
         radius = site_sizes.get(info["name"], _MIN_RADIUS)

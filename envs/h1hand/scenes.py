@@ -93,8 +93,8 @@ def _add_goal_marker(spec: mujoco.MjSpec) -> None:
                     contype=0, conaffinity=0, group=_VISUAL_GROUP)
 
 
-def _base_spec() -> mujoco.MjSpec:
-    """Options, sky, light, checker floor and the robot."""
+def _base_spec(collision: str = "hull") -> mujoco.MjSpec:
+    """Options, sky, light, checker floor and the robot (with the ``collision`` model of :func:`add_robot`)."""
     spec = mujoco.MjSpec()
     set_options(spec)
     spec.visual.global_.offwidth = 1280
@@ -110,14 +110,15 @@ def _base_spec() -> mujoco.MjSpec:
                              dir=[-0.3, 0.2, -1], diffuse=[0.8, 0.8, 0.8], castshadow=False)
     # A plane collides everywhere; its size only sets how far it is drawn.
     spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1], material="grid")
-    add_robot(spec)
+    add_robot(spec, collision)
     return spec
 
 
-def build_spec(task: str) -> mujoco.MjSpec:
-    """The uncompiled scene of ``task`` with the robot in it."""
+def build_spec(task: str, collision: str = "hull") -> mujoco.MjSpec:
+    """The uncompiled scene of ``task`` with the robot in it (``collision``: ``"hull"`` or ``"primitive"``, see
+    :mod:`envs.h1hand.collision`)."""
     scene = scene_figures(task)
-    spec = _base_spec()
+    spec = _base_spec(collision)
     for geom in scene["world"]:
         _add_geom(spec.worldbody, geom, drawn=True, rgba=_PROP_RGBA)
     for body in scene["bodies"]:
@@ -130,9 +131,9 @@ def build_spec(task: str) -> mujoco.MjSpec:
 
 
 @cache
-def build_model(task: str) -> mujoco.MjModel:
+def build_model(task: str, collision: str = "hull") -> mujoco.MjModel:
     """The compiled scene of ``task`` (cached; environments share it and never modify it)."""
-    return build_spec(task).compile()
+    return build_spec(task, collision).compile()
 
 
 def keyframe_qpos(task: str) -> np.ndarray:
