@@ -347,3 +347,17 @@ def test_figures_file_is_compact_copy_of_reference():
     from envs.h1hand.extract_figures import compact_all
 
     assert compact_all(json.loads(robot_figures.read_text()), json.loads(task_figures.read_text())) == FIG
+
+
+def test_hulls_file_is_compact_copy_of_reference():
+    hull_figures = REPO.parent / "shared" / "reference" / "h1hand_collision_hulls.json"
+    if not hull_figures.exists():
+        pytest.skip("reference hull figures not beside the checkout")
+    from envs.h1hand.collision import HULLS_PATH
+    from envs.h1hand.extract_hulls import compact
+
+    expected = compact(json.loads(hull_figures.read_text()), FIG)
+    with np.load(HULLS_PATH) as shipped:
+        assert sorted(shipped.files) == sorted(expected)
+        for key, value in expected.items():
+            np.testing.assert_array_equal(shipped[key], value, err_msg=key)

@@ -107,11 +107,33 @@ SUCCESS_BARS = {
 }
 # Termination steps of upstream's h1hand-run-v0 from the same initial state (reset(seed=s)) and actions, seeds 0-3.
 UPSTREAM_RUN_TERMINATION = {"zero": [71, 64, 70, 69], "keyframe": [127, 85, 105, 87]}
+# ... and under uniform random actions in [-1, 1] (np.random.default_rng(s), 1000 x 61 float32 draws), seeds 0-9.
+# Upstream against itself with qpos moved by 1e-9 after the reset: 116 144 47 45 50 52 67 66 47 58.
+UPSTREAM_RUN_RANDOM_TERMINATION = [115, 145, 47, 45, 50, 52, 67, 66, 47, 58]
+# Constructed states in which only a hand's thumb tip or the torso (mesh hulls) touches a wall, maze block or pole:
+# the keyframe posture moved by (x, y), yawed, pitched forward, with the given arm joints, zero velocity and ctrl.
+# Each lies 2 mm beyond the first contact on the way towards the prop, where upstream's discount drops to 0.1.
+# Upstream's reward there (maze at stage 0), read once with HumanoidBench; the fitted primitives miss each contact.
+_ARMS_BACK = {"left_shoulder_pitch": 0.5, "right_shoulder_pitch": 0.5, "left_shoulder_roll": 0.3,
+              "right_shoulder_roll": -0.3, "left_elbow": 1.5, "right_elbow": 1.5}
+UPSTREAM_CONTACT_STATES = [
+    # task, robot body, prop geom, (x, y, yaw, pitch), joints, upstream reward (discount 0.1)
+    ("hurdle", "torso_link", "left_barrier_collision", (2.402, -3.9566, -1.583, 0.593), _ARMS_BACK,
+     0.014365724459017903),
+    ("hurdle", "rh_thdistal", "left_barrier_collision", (5.808, -3.9669, -1.031, 0.0),
+     {"right_shoulder_pitch": -1.32, "right_shoulder_roll": 0.16, "right_elbow": 0.47}, 0.016174863387978144),
+    ("maze", "torso_link", "block_collision_30", (-0.4972, 2.6778, 2.546, 0.582), _ARMS_BACK, 0.023488021304490715),
+    ("maze", "lh_thdistal", "block_collision_62", (1.926, -2.5383, 0.462, 0.29), _ARMS_BACK, 0.025879781422696986),
+    ("pole", "torso_link", "pole_r11_c3", (10.6213, -0.8722, -0.066, 0.514), _ARMS_BACK, 0.05334571659316642),
+    ("pole", "rh_thdistal", "pole_r1_c1", (1.2666, 1.7016, 2.685, 0.0),
+     {"left_shoulder_pitch": -1.31, "left_shoulder_roll": 0.56, "left_elbow": -0.14}, 0.05685792349726776),
+]
+DISCOUNT_KEYS = {"hurdle": "wall_collision_discount", "maze": "wall_collision_discount", "pole": "collision_discount"}
 TOL = 1e-6
 
 
-def make(task: str) -> H1HandEnv:
-    return gym.make(f"h1hand-{task}").unwrapped
+def make(task: str, **kwargs) -> H1HandEnv:
+    return gym.make(f"h1hand-{task}", **kwargs).unwrapped
 
 
 def gaussian(distance_over_margin: float) -> float:
@@ -150,6 +172,37 @@ def place(env: H1HandEnv, x: float, y: float, velocity: tuple[float, float, floa
     mujoco.mj_forward(model, data)
 
 
+def pose(env: H1HandEnv, x: float, y: float, yaw: float, pitch: float, joints: dict[str, float]) -> None:
+    """The keyframe posture moved by (x, y), turned by ``yaw`` about z then pitched by ``pitch`` about the
+    body's y axis, with ``joints`` set; zero velocity and ctrl."""
+    model, data = env.model, env.data
+    mujoco.mj_resetData(model, data)
+    data.qpos[:] = env.init_qpos
+    data.qpos[0] += x
+    data.qpos[1] += y
+    quat = np.zeros(4)
+    mujoco.mju_mulQuat(quat, np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]),
+                       np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]))
+    data.qpos[3:7] = quat
+    for name, value in joints.items():
+        data.qpos[model.jnt_qposadr[model.joint(name).id]] = value
+    mujoco.mj_forward(model, data)
+
+
+def robot_prop_contacts(env: H1HandEnv) -> set[tuple[str, str]]:
+    """(robot body, prop geom) of every active contact between the robot and a prop other than the floor."""
+    model, data = env.model, env.data
+    robot = model.body("pelvis").id
+    pairs = set()
+    for g1, g2 in data.contact.geom[: data.ncon]:
+        ours = [g for g in (g1, g2) if model.body_rootid[model.geom_bodyid[g]] == robot]
+        if len(ours) == 1:
+            other = g2 if ours[0] == g1 else g1
+            if model.geom(other).name != "floor":
+                pairs.add((model.body(model.geom_bodyid[ours[0]]).name, model.geom(other).name))
+    return pairs
+
+
 def touched(env: H1HandEnv) -> set[str]:
     """Names of the props' geoms (floor excluded) in an active contact."""
     model, data = env.model, env.data
@@ -171,6 +224,30 @@ def test_fixed_state_reward_and_info_match_upstream(task, state):
     for key, value in expected_info.items():
         assert info[key] == pytest.approx(value, abs=TOL), key
     assert not env.task.terminated(env.data)
+
+
+@pytest.mark.parametrize("task,body,prop,placement,joints,upstream_reward", UPSTREAM_CONTACT_STATES,
+                         ids=[f"{case[0]}-{case[1]}" for case in UPSTREAM_CONTACT_STATES])
+def test_hand_or_torso_touching_a_wall_or_pole_discounts_as_upstream(task, body, prop, placement, joints,
+                                                                    upstream_reward):
+    env = make(task)
+    pose(env, *placement, joints)
+    if isinstance(env.task, tasks.Maze):
+        env.task.reset_state()
+    assert robot_prop_contacts(env) == {(body, prop)}
+    body_id = env.model.body(body).id
+    (geom,) = [g for g in range(env.model.ngeom) if env.model.geom_bodyid[g] == body_id
+               and env.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+    assert any(geom in pair for pair in env.data.contact.geom[: env.data.ncon])  # the hull itself touches
+    reward, info = env.task.reward(env.data)
+    assert info[DISCOUNT_KEYS[task]] == 0.1
+    assert reward == pytest.approx(upstream_reward, abs=TOL)
+    primitive = make(task, collision="primitive")  # the primitive fitted to that hull stays clear of the prop
+    pose(primitive, *placement, joints)
+    if isinstance(primitive.task, tasks.Maze):
+        primitive.task.reset_state()
+    assert robot_prop_contacts(primitive) == set()
+    assert primitive.task.reward(primitive.data)[1][DISCOUNT_KEYS[task]] == 1.0
 
 
 def test_success_bars_of_all_tasks():
@@ -458,6 +535,42 @@ def test_contact_parameters_per_group():
         assert model.geom_condim[g] == 3 and model.geom_margin[g] == 0.0
 
 
+def test_collision_geoms_are_the_packaged_hulls():
+    """The 28 mesh geoms place the packaged hull vertices in their bodies as the figures' geom poses do (MuJoCo
+    recentres each new mesh and moves the geom frame to match)."""
+    model = make("run").model
+    meshes = [g for g in _robot_collision_geoms(model) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+    hulls = collision.hulls()
+    assert len(meshes) == len(hulls) == 28 and model.nmesh == 22  # the four fingers of a hand share a mesh
+    assert {model.body(model.geom_bodyid[g]).name for g in meshes} == set(hulls)
+    for g in meshes:
+        hull = hulls[model.body(model.geom_bodyid[g]).name]
+        mesh = model.geom_dataid[g]
+        start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        assert count == len(hull.vertices)
+        compiled = model.mesh_vert[start:start + count].astype(float) @ _rotation(model.geom_quat[g]).T + model.geom_pos[g]
+        packaged = hull.vertices.astype(float) @ _rotation(hull.quat).T + np.asarray(hull.pos)
+        np.testing.assert_allclose(compiled, packaged, atol=1e-7)
+    assert sum(len(hull.vertices) for hull in hulls.values()) == 21888
+
+
+def _rotation(quat) -> np.ndarray:
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
+    return mat.reshape(3, 3)
+
+
+def test_primitive_collision_option():
+    env = make("run", collision="primitive")
+    geoms = _robot_collision_geoms(env.model)
+    assert len(geoms) == 90 and env.model.nmesh == 0
+    assert env.collision == "primitive" and make("run").collision == "hull"
+    fixed_state(env, "B")  # no contact changes this state's reward
+    assert env.task.reward(env.data)[0] == pytest.approx(UPSTREAM_FIXED_STATES["run", "B"][0], abs=TOL)
+    with pytest.raises(ValueError, match="collision model"):
+        make("run", collision="mesh")
+
+
 def test_feet_sole_and_sites():
     env = make("run")
     model = env.model
@@ -467,16 +580,26 @@ def test_feet_sole_and_sites():
         assert site.size[0] == pytest.approx(0.001)
         ankle = model.body(f"{side}_ankle_link").id
         (foot,) = [g for g in _robot_collision_geoms(model) if model.geom_bodyid[g] == ankle]
+        assert model.geom_type[foot] == mujoco.mjtGeom.mjGEOM_MESH
+    fixed_state(env, "A")  # keyframe: ankles level at 0.068951 m, so the soles sit 1.05 mm in the floor
+    floor = model.geom("floor").id
+    depths = [c.dist for c in env.data.contact[: env.data.ncon] if floor in (c.geom1, c.geom2)]
+    assert len(depths) == env.data.ncon == 8  # upstream's 8 contacts, at upstream's depth
+    np.testing.assert_allclose(depths, -0.0010488, atol=1e-7)
+    assert env.data.site_xpos[model.site("left_foot").id, 2] == pytest.approx(0.018951205, abs=1e-6)
+    primitive = make("run", collision="primitive")  # there, each foot is a box on the hull's sole
+    model = primitive.model
+    for side in ("left", "right"):
+        ankle = model.body(f"{side}_ankle_link").id
+        (foot,) = [g for g in _robot_collision_geoms(model) if model.geom_bodyid[g] == ankle]
         assert model.geom_type[foot] == mujoco.mjtGeom.mjGEOM_BOX
         low, high = model.geom_pos[foot] - model.geom_size[foot], model.geom_pos[foot] + model.geom_size[foot]
         np.testing.assert_allclose(low, (-0.0953, -0.0135, -0.07), atol=1e-9)  # the 0.29 x 0.027 m sole
         np.testing.assert_allclose(high[:2], (0.1956, 0.0135), atol=1e-9)
-    fixed_state(env, "A")  # keyframe: ankles level at 0.068951 m, so the soles sit 1.05 mm in the floor
-    floor = model.geom("floor").id
-    depths = [c.dist for c in env.data.contact[: env.data.ncon] if floor in (c.geom1, c.geom2)]
-    assert len(depths) == env.data.ncon == 8  # 4 corners per sole, as upstream's 8 contacts
+    fixed_state(primitive, "A")
+    depths = [c.dist for c in primitive.data.contact[: primitive.data.ncon] if floor in (c.geom1, c.geom2)]
+    assert len(depths) == 8  # 4 corners per sole
     np.testing.assert_allclose(depths, -0.001049, atol=2e-6)
-    assert env.data.site_xpos[model.site("left_foot").id, 2] == pytest.approx(0.018951205, abs=1e-6)
 
 
 def test_capsule_fit_rule():
@@ -509,6 +632,23 @@ def test_run_terminates_within_three_steps_of_upstream(policy):
         while not env.step(action)[2] and step < 200:
             step += 1
         assert abs(step - upstream) <= 3, (seed, step, upstream)
+
+
+def test_run_random_actions_terminate_within_five_steps_of_upstream():
+    """Flailing (uniform random actions in [-1, 1]) brings every link into contact; the hulls keep the falls
+    upstream's. Chaos spreads the steps a little (upstream against itself with qpos moved by 1e-9: 1 step on
+    2 of 10 seeds), so 8 of 10 are asked for."""
+    env = make("run")
+    steps = []
+    for seed in range(10):
+        actions = np.random.default_rng(seed).uniform(-1, 1, (1000, 61)).astype(np.float32)
+        env.reset(seed=seed)
+        step = 1
+        while not env.step(actions[step - 1])[2] and step < 300:
+            step += 1
+        steps.append(step)
+    close = [abs(a - b) <= 5 for a, b in zip(steps, UPSTREAM_RUN_RANDOM_TERMINATION, strict=True)]
+    assert sum(close) >= 8, (steps, UPSTREAM_RUN_RANDOM_TERMINATION)
 
 
 # --- scene geometry ---------------------------------------------------------------------------------------------------
