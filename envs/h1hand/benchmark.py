@@ -9,7 +9,8 @@ second of wall-clock time (lower when other processes share the core)::
 
 With ``--upstream-path DIR`` (a folder holding HumanoidBench's ``humanoid_bench`` package), upstream's
 ``h1hand-<task>-v0`` is timed the same way in the same run, interleaved with ours, and the table gains its
-CPU-time rate and our speed-up. Upstream is never needed otherwise.
+CPU-time rate and our speed-up. Upstream is never needed otherwise. ``--collision primitive`` times our
+environments with the fitted primitive collision shapes instead of upstream's hulls (the default).
 """
 
 from __future__ import annotations
@@ -78,6 +79,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: no pinning)")
+    parser.add_argument("--collision", choices=("hull", "primitive"), default="hull",
+                        help="our robot's collision model (upstream's hulls, or the fitted primitives)")
     parser.add_argument("--upstream-path", type=Path, default=None,
                         help="folder holding HumanoidBench's humanoid_bench package: time upstream too")
     args = parser.parse_args()
@@ -92,13 +95,13 @@ def main() -> None:
     header = "| task | steps/s per CPU second | steps/s wall clock |"
     if upstream:
         header += " upstream steps/s per CPU second | ours / upstream |"
-    print(f"{header} (median of {args.repeats} x {args.steps} steps)")
+    print(f"{header} (median of {args.repeats} x {args.steps} steps; collision={args.collision})")
     print("|---" * (header.count("|") - 1) + "|")
     cpu_medians, wall_medians, ratios = [], [], []
     for task in args.tasks:
         runs, upstream_runs = [], []
         for seed in range(args.repeats):  # interleaved, so both see the same machine load
-            runs.append(steps_per_second(f"h1hand-{task}", args.steps, seed))
+            runs.append(steps_per_second(f"h1hand-{task}", args.steps, seed, collision=args.collision))
             if upstream:
                 upstream_runs.append(steps_per_second(f"h1hand-{task}-v0", args.steps, seed, render_mode=None)[0])
         runs_array = np.array(runs)
