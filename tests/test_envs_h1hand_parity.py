@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401  (registers the IDs)
-from envs.h1hand import collision, tasks
+from envs.h1hand import collision, scenes, tasks
 from envs.h1hand.env import H1HandEnv
 from envs.h1hand.robot import figures
 
@@ -548,10 +548,41 @@ def test_collision_geoms_are_the_packaged_hulls():
         mesh = model.geom_dataid[g]
         start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
         assert count == len(hull.vertices)
-        compiled = model.mesh_vert[start:start + count].astype(float) @ _rotation(model.geom_quat[g]).T + model.geom_pos[g]
+        vertices = model.mesh_vert[start:start + count].astype(float)
+        compiled = vertices @ _rotation(model.geom_quat[g]).T + model.geom_pos[g]
         packaged = hull.vertices.astype(float) @ _rotation(hull.quat).T + np.asarray(hull.pos)
         np.testing.assert_allclose(compiled, packaged, atol=1e-7)
     assert sum(len(hull.vertices) for hull in hulls.values()) == 21888
+
+
+def test_tight_mesh_bounds_find_the_same_contacts():
+    """The mesh geoms' bounding radii are their farthest hull vertex (MuJoCo's: the box corners'); the physics
+    is the same bit for bit, on a fall with every link in contact."""
+    env = make("run")
+    loose = scenes.build_spec("run").compile()
+    meshes = env.model.geom_type == mujoco.mjtGeom.mjGEOM_MESH
+    assert np.all(env.model.geom_rbound[meshes] < loose.geom_rbound[meshes])
+    np.testing.assert_array_equal(env.model.geom_rbound[~meshes], loose.geom_rbound[~meshes])
+    for g in np.flatnonzero(meshes):
+        mesh = env.model.geom_dataid[g]
+        start = env.model.mesh_vertadr[mesh]
+        vertices = env.model.mesh_vert[start:start + env.model.mesh_vertnum[mesh]].astype(float)
+        assert env.model.geom_rbound[g] >= np.linalg.norm(vertices, axis=1).max()
+    data = mujoco.MjData(loose)
+    env.reset(seed=1)
+    data.qpos[:] = env.data.qpos
+    mujoco.mj_forward(loose, data)
+    rng = np.random.default_rng(1)
+    mesh_contacts = 0
+    for _ in range(60):
+        action = rng.uniform(-1, 1, 61).astype(np.float32)
+        env.step(action)
+        data.ctrl[:] = env.action_to_ctrl(action)
+        mujoco.mj_step(loose, data, nstep=env.frame_skip)
+        mesh_contacts += int(meshes[env.data.contact.geom[: env.data.ncon]].any(axis=1).sum())
+    assert mesh_contacts > 50
+    np.testing.assert_array_equal(env.data.qpos, data.qpos)
+    np.testing.assert_array_equal(env.data.qvel, data.qvel)
 
 
 def _rotation(quat) -> np.ndarray:

@@ -8,7 +8,7 @@ figures), placed by the geom pose the figures give in the same compiled frame. M
 its own centroid and moves the geom frame to match, so the hull sits where upstream's does in its body, and
 collides as upstream's (``collision="hull"``, the default).
 
-``collision="primitive"`` (not the default, and not faster: see BENCHMARKS.md) is the earlier model, in which
+``collision="primitive"`` (not the default; its physics is faster, see BENCHMARKS.md) is the earlier model, in which
 each hull becomes one primitive fitted to the hull's bounding box as the figures give it (in the geom frame,
 which MuJoCo aligns with the mesh's principal axes, and in the body frame):
 
@@ -73,11 +73,9 @@ class Hull:
 def hulls() -> dict[str, Hull]:
     """The 28 hulls of ``collision_hulls.npz``, keyed by body (read once)."""
     with np.load(HULLS_PATH) as arrays:
-        return {
-            str(body): Hull(str(mesh), arrays[f"vertices/{mesh}"], _vec(pos), tuple(float(q) for q in quat))  # type: ignore[arg-type]
-            for body, mesh, pos, quat in zip(
-                arrays["geom_body"], arrays["geom_mesh"], arrays["geom_pos"], arrays["geom_quat"], strict=True)
-        }
+        rows = zip(arrays["geom_body"], arrays["geom_mesh"], arrays["geom_pos"], arrays["geom_quat"], strict=True)
+        return {str(body): Hull(str(mesh), arrays[f"vertices/{mesh}"], _vec(pos), _quat(quat))
+                for body, mesh, pos, quat in rows}
 
 
 def _quat_to_mat(quat: Any) -> np.ndarray:
@@ -90,6 +88,10 @@ def _mat_to_quat(mat: np.ndarray) -> tuple[float, float, float, float]:
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.ascontiguousarray(mat).reshape(-1))
     return tuple(float(q) for q in quat)  # type: ignore[return-value]
+
+
+def _quat(values: Any) -> tuple[float, float, float, float]:
+    return tuple(float(v) for v in values)  # type: ignore[return-value]
 
 
 def _vec(values: Any) -> tuple[float, float, float]:

@@ -3,9 +3,10 @@
 Every body, joint, actuator, tendon, site and sensor is taken from ``figures.json`` (see
 :mod:`envs.h1hand.extract_figures`) in the upstream order, so ``qpos`` has 76 entries and ``qvel`` 75.
 The collision model is upstream's: the 90 collision geoms (62 primitives and 28 meshes made of upstream's convex
-hulls, see :mod:`envs.h1hand.collision`) all have contype = conaffinity = 1, so any two of them collide unless they are on
-the same body, on a parent-child pair (MuJoCo's parent filter) or on one of the 4 excluded body pairs: 3722
-self-collision candidate pairs, and every scene geom. The hands use their own solref/solimp.
+hulls, see :mod:`envs.h1hand.collision`) all have contype = conaffinity = 1, so any two of them collide unless they
+are on the same body, on a parent-child pair (MuJoCo's parent filter) or on one of the 4 excluded body pairs: 3722
+self-collision candidate pairs, and every scene geom. The hands use their own solref/solimp. ``collision="primitive"``
+builds the earlier primitives fitted to the hulls instead.
 """
 
 from __future__ import annotations
@@ -81,9 +82,9 @@ def _add_collision_geoms(spec: mujoco.MjSpec, bodies: dict[str, mujoco.MjsBody],
     for geom in fig["collision_geoms"]:
         hand = is_hand(geom["body"])
         params = groups["hand" if hand else "body"]
-        contact = dict(contype=1, conaffinity=1, condim=params["condim"], friction=params["friction"],
-                       solref=params["solref"], solimp=params["solimp"], group=COLLISION_GROUP,
-                       rgba=_HAND_RGBA if hand else _ROBOT_RGBA)
+        contact = {"contype": 1, "conaffinity": 1, "condim": params["condim"], "friction": params["friction"],
+                   "solref": params["solref"], "solimp": params["solimp"], "group": COLLISION_GROUP,
+                   "rgba": _HAND_RGBA if hand else _ROBOT_RGBA}
         if geom["type"] == "mesh" and collision == "hull":
             hull = convex[geom["body"]]
             if spec.mesh(hull.mesh) is None:  # the four fingers of a hand share one mesh
@@ -162,6 +163,21 @@ def add_robot(spec: mujoco.MjSpec, collision: str = "hull") -> None:
         pos=offset.tolist(),
         xyaxes=[*right, *np.cross(right, forward)],
     )
+
+
+def tighten_mesh_bounds(model: mujoco.MjModel) -> None:
+    """Bound each mesh geom by its farthest hull vertex instead of MuJoCo's sphere through its box's corners.
+
+    The collision driver skips a geom pair whose centres lie farther apart than the sum of their bounding radii;
+    MuJoCo compiles a mesh's radius as that of the sphere through the corners of its bounding box, 3-30 % larger
+    than the hull's own. The hull's farthest vertex still bounds every point of it, so the same contacts are
+    found (bit for bit), and fewer pairs reach the narrow phase.
+    """
+    for geom in np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_MESH):
+        mesh = model.geom_dataid[geom]
+        start = model.mesh_vertadr[mesh]
+        vertices = model.mesh_vert[start:start + model.mesh_vertnum[mesh]].astype(np.float64)
+        model.geom_rbound[geom] = min(model.geom_rbound[geom], np.linalg.norm(vertices, axis=1).max() * (1 + 1e-9))
 
 
 def set_options(spec: mujoco.MjSpec) -> None:

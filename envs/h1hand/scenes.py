@@ -17,7 +17,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from envs.h1hand.robot import add_robot, figures, set_options
+from envs.h1hand.robot import add_robot, figures, set_options, tighten_mesh_bounds
 
 _GEOM_TYPES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
@@ -133,7 +133,9 @@ def build_spec(task: str, collision: str = "hull") -> mujoco.MjSpec:
 @cache
 def build_model(task: str, collision: str = "hull") -> mujoco.MjModel:
     """The compiled scene of ``task`` (cached; environments share it and never modify it)."""
-    return build_spec(task, collision).compile()
+    model = build_spec(task, collision).compile()
+    tighten_mesh_bounds(model)
+    return model
 
 
 def keyframe_qpos(task: str) -> np.ndarray:
