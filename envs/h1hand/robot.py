@@ -169,7 +169,7 @@ def tighten_mesh_bounds(model: mujoco.MjModel) -> None:
     """Bound each mesh geom by its farthest hull vertex instead of MuJoCo's sphere through its box's corners.
 
     The collision driver skips a geom pair whose centres lie farther apart than the sum of their bounding radii;
-    MuJoCo compiles a mesh's radius as that of the sphere through the corners of its bounding box, 3-30 % larger
+    MuJoCo compiles a mesh's radius as that of the sphere through the corners of its bounding box, 4-34 % larger
     than the hull's own. The hull's farthest vertex still bounds every point of it, so the same contacts are
     found (bit for bit), and fewer pairs reach the narrow phase.
     """
