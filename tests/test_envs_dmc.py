@@ -251,9 +251,9 @@ def test_cheetah_model_deprecation_is_not_logged(caplog: pytest.LogCaptureFixtur
     assert not [r for r in caplog.records if "settotalmass" in r.getMessage()]
 
 
-def test_readme_table_lists_every_id() -> None:
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    section = readme.split("## DeepMind Control environments", 1)[1].split("\n## ", 1)[0]
+def test_docs_table_lists_every_id() -> None:
+    page = (Path(__file__).parents[1] / "docs" / "environments" / "dmc.md").read_text()
+    section = page.split("## Registered IDs", 1)[1].split("\n## ", 1)[0]
     rows = [line.split("|")[1:5] for line in section.splitlines() if line.startswith("| `")]
     assert [cells[0].strip(" `") for cells in rows] == env_ids(), "regenerate with python -m envs.dmc --markdown"
     dims = {cells[0].strip(" `"): (int(cells[2]), int(cells[3])) for cells in rows}

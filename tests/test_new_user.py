@@ -164,16 +164,17 @@ def test_renderers_are_released_at_exit_without_close(order):
 
 
 def test_readme_paths_resolve_in_a_clone():
+    """Every repository path named in README.md and in the docs pages (docs/**/*.md) exists in a clone."""
+    from tests.test_docs import DOCS_PAGES, repository_paths
+
     text = (ROOT / "README.md").read_text()
     assert "../" not in text  # nothing outside the repository
-    tops = {path.name for path in ROOT.iterdir() if not path.name.startswith(".")}
-    paths = {match.rstrip("/.,") for match in re.findall(r"(?<![\w/.:-])([\w.-]+/[\w./-]*|[\w-]+\.md)\b", text)}
-    # Repository paths (not outputs, IDs or URLs), without placeholders such as zoo_configs/NAME.yml.
-    placeholders = {"NAME", "ENV", "ALGO", "DIR", "ENV_N", "SEED"}
-    paths = {path for path in paths
-             if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
+    paths = repository_paths(text)
     assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
     assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
+    docs = set().union(*(repository_paths(page.read_text()) for page in DOCS_PAGES))
+    assert {"zoo_configs/cpu_small", "envs/h1hand/figures.json", "sb3_tdmpc_pc2/losses.py"} <= docs
+    assert [path for path in sorted(docs) if not (ROOT / path).exists()] == []
 
 
 # ---------------------------------------------------------------------------------------------- issue 20
