@@ -49,7 +49,11 @@ def _links(text: str) -> list[str]:
             if not re.match(r"(https?|mailto):", target)]
 
 
-@pytest.mark.parametrize("page", [ROOT / "README.md", *DOCS_PAGES], ids=lambda p: str(p.relative_to(ROOT)))
+# The front page and the top-level files that the docs include.
+TOP_PAGES = [ROOT / name for name in ("README.md", "RESULTS.md", "BENCHMARKS.md", "CHANGELOG.md")]
+
+
+@pytest.mark.parametrize("page", [*TOP_PAGES, *DOCS_PAGES], ids=lambda p: str(p.relative_to(ROOT)))
 def test_markdown_links_resolve(page: Path) -> None:
     """Relative links point at files that exist, and #anchors at headings of the page they name."""
     broken = []
