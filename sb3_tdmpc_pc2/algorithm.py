@@ -740,7 +740,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
             self.awac_lambda,
         )
         modes = (world_model.training, world_model.q_ensemble.training, world_model.target_q_ensemble.training)
-        shapes = tuple((t.shape, t.dtype, t.device) for t in data)
+        shapes = tuple((t.shape, t.stride(), t.dtype, t.device) for t in data)
         return (id(self.policy), id(world_model), id(model_groups), id(pi_groups), hyperparameters, modes, shapes)
 
     def _fused_update(
@@ -767,10 +767,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         return {key: value.detach() for key, value in stats.items()}
 
     def _policy_objective_loss(
-        self, latents: th.Tensor, data: TrajectorySamples, loss_fn: Callable[..., PolicyLoss]
+        self, latents: th.Tensor, data: TrajectorySamples, loss_fn: Callable[..., PolicyLoss] | None = None
     ) -> PolicyLoss:
-        """The loss of the selected ``policy_objective`` (computed by ``loss_fn``) on the detached rollout
-        latents of ``data``."""
+        """The loss of the selected ``policy_objective`` on the detached rollout latents of ``data``, computed by
+        ``loss_fn`` (default: the objective as the update runs it, compiled or not)."""
+        if loss_fn is None:
+            loss_fn = self._policy_loss
         world_model, scale, objective = self.policy.world_model, self.policy.scale, self.policy_objective
         if objective == "tdmpcpc2":
             return loss_fn(

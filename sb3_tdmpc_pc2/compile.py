@@ -74,6 +74,15 @@ def compile_options(device: th.device | str | None) -> dict[str, Any]:
     return options
 
 
+def _run(fn: Callable[..., Any], args: Any, kwargs: Any, trace_autograd: bool, skip_guards: bool) -> Any:
+    with contextlib.ExitStack() as stack:
+        if trace_autograd:
+            stack.enter_context(th._dynamo.config.patch(trace_autograd_ops=True))
+        if skip_guards:
+            stack.enter_context(th.compiler.set_stance(skip_guard_eval_unsafe=True))
+        return fn(*args, **kwargs)
+
+
 def maybe_compile(
     fn: F,
     enabled: bool,
@@ -109,12 +118,14 @@ def maybe_compile(
         key = guard_key(*args, **kwargs) if guard_key is not None else _NO_KEY
         trusted = key is not _NO_KEY and key == last_key[0]
         try:
-            with contextlib.ExitStack() as stack:
-                if trace_autograd:
-                    stack.enter_context(th._dynamo.config.patch(trace_autograd_ops=True))
-                if trusted:
-                    stack.enter_context(th.compiler.set_stance(skip_guard_eval_unsafe=True))
-                result = current[0](*args, **kwargs)
+            try:
+                result = _run(current[0], args, kwargs, trace_autograd, trusted)
+            except Exception:
+                if not trusted:
+                    raise
+                # The key missed something the guards check (Dynamo refuses to recompile without guards):
+                # run guarded, which recompiles if it must.
+                result = _run(current[0], args, kwargs, trace_autograd, False)
             last_key[0] = key
             return result
         except Exception as error:  # noqa: BLE001 - any compiler failure falls back to eager

@@ -39,34 +39,28 @@ def _adam_kwargs(device: th.device) -> dict[str, Any]:
 
 @th.no_grad()
 def planned_action(
-    world_model: WorldModel,
-    obs: th.Tensor,
-    warm_start: th.Tensor,
-    keep: th.Tensor | None,
-    config: PlannerConfig,
-    sample: bool,
+    world_model: WorldModel, obs: th.Tensor, warm_start: th.Tensor, keep: th.Tensor | None, config: PlannerConfig
 ) -> Act:
     """One MPPI decision for observations ``obs``: encoding, the warm start masked by ``keep`` (0 at an
-    episode start), the plan, and with ``sample`` the action drawn from the planner's Gaussian (clipped).
-    One compiled graph when compiled."""
+    episode start), the plan, and the action drawn from the planner's Gaussian (clipped). A deterministic
+    decision takes the planner's mean ``Act.mean`` instead; drawing the sample anyway keeps one compiled
+    graph for both (the draw comes after the plan's, so it changes no other value)."""
     z = world_model.encode(obs)
     if keep is not None:
         warm_start = warm_start * keep
     result = plan(world_model, z, warm_start, config)
-    action = result.action
-    if sample:
-        action = (action + result.std * th.randn_like(action)).clamp_(-1.0, 1.0)
+    action = (result.action + result.std * th.randn_like(result.action)).clamp_(-1.0, 1.0)
     return Act(action, result.action, result.std, result.mean)
 
 
 def _plan_guard_key(
-    world_model: WorldModel, obs: th.Tensor, warm_start: th.Tensor, keep: th.Tensor | None, config: PlannerConfig,
-    sample: bool,
+    world_model: WorldModel, obs: th.Tensor, warm_start: th.Tensor, keep: th.Tensor | None, config: PlannerConfig
 ) -> tuple[Any, ...]:
     """What the compiled :func:`planned_action` assumes: the model object and mode, shapes, dtypes, settings."""
     return (
-        id(world_model), world_model.training, world_model.q_ensemble.training, obs.shape, obs.dtype, obs.device,
-        warm_start.shape, warm_start.dtype, None if keep is None else keep.shape, config, sample,
+        id(world_model), world_model.training, world_model.q_ensemble.training, obs.shape, obs.stride(), obs.dtype,
+        obs.device, warm_start.shape, warm_start.stride(), warm_start.dtype,
+        None if keep is None else (keep.shape, keep.stride()), config,
     )
 
 
@@ -256,7 +250,9 @@ class TDMPCPolicy(BasePolicy):
         if warm_start is None or warm_start.shape != (n_envs, self.horizon, action_dim):
             warm_start = obs.new_zeros(n_envs, self.horizon, action_dim)
         else:
-            warm_start = warm_start.to(obs)
+            # standard strides (a size-1 dim's stride varies between tensors of one shape), so the compiled
+            # decision's inputs look alike at every step
+            warm_start = warm_start.to(obs).clone(memory_format=th.contiguous_format)
             if episode_start is not None:
                 keep = 1.0 - th.as_tensor(episode_start, dtype=obs.dtype, device=obs.device).reshape(n_envs, 1, 1)
         if self._plan_fn is None:
@@ -264,8 +260,9 @@ class TDMPCPolicy(BasePolicy):
         assert self._plan_fn is not None
         if deterministic:
             with self._fixed_rng():
-                return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner, False)
-        return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner, True)
+                decision = self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
+            return Act(decision.mean, decision.mean, decision.std, decision.warm_start)
+        return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
 
     def use_compiled(self, enabled: bool) -> None:
         """Plan with the compiled MPPI step (``torch.compile``, eager fallback) or the eager one."""

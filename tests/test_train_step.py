@@ -199,6 +199,10 @@ def test_compiled_decision_and_update_equal_eager():
     assert not compiled.policy._plan_fn.fell_back
     for a, b in zip(*decisions):
         th.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+    warm = decisions[1].warm_start  # the previous decision's mean, with other strides than fresh zeros
+    for deterministic in (False, True, True, False):  # guards skipped on repeats, recompiled when needed
+        warm = compiled.policy.act(obs, warm, deterministic=deterministic).warm_start
+    assert not compiled.policy._plan_fn.fell_back
     stats = []
     for model in (eager, compiled):
         np.random.seed(2)
