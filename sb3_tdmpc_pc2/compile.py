@@ -16,8 +16,8 @@ import os
 import pathlib
 import shutil
 import warnings
-from collections.abc import Hashable
-from typing import Any, Callable, TypeVar
+from collections.abc import Callable, Hashable
+from typing import Any, TypeVar
 
 import torch as th
 

@@ -10,7 +10,6 @@ from torch import nn
 
 from sb3_tdmpc_pc2.math import SimNorm, simnorm
 
-
 # With e = exp(x) and r = 1 / ((e + 1)^2 + 1):  tanh(softplus(x)) = 1 - 2 r,  so  mish(x) = x - 2 x r,
 # and  d mish / dx = 1 - 2 r + 4 x e (e + 1) r^2.  One exp and a few in-place passes; the clamp at 20
 # keeps e (e + 1) finite, and beyond it tanh(softplus(x)) = 1 in float32 anyway.

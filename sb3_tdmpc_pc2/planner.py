@@ -7,8 +7,9 @@ environment, and no host synchronisation inside the loop (elite choice is sample
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import torch as th
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
-from typing import Any, Callable, ClassVar, NamedTuple
+from collections.abc import Callable, Iterator
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -12,8 +12,8 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 
-from sb3_tdmpc_pc2.math import RunningScale
 from sb3_tdmpc_pc2.compile import maybe_compile
+from sb3_tdmpc_pc2.math import RunningScale
 from sb3_tdmpc_pc2.planner import PlannerConfig, plan
 from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
 

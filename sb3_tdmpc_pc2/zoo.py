@@ -36,6 +36,7 @@ import envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
 from sb3_tdmpc_pc2.keywords import UnknownKeywordError
 
+
 def _config_dir() -> Path:
     """``SB3_TDMPC_ZOO_CONFIGS`` if set, else the checkout's ``zoo_configs/``, else the copy that
     ``pip install`` puts under ``<prefix>/share/sb3_tdmpc_pc2/zoo_configs``."""

@@ -192,9 +192,8 @@ def test_algorithm_selects_saves_and_loads_the_objective(tmp_path):
 
 @pytest.mark.parametrize("objective", ["tdmpc_bc_mean", "bc", "awac"])
 def test_each_objective_trains_and_logs(objective, tmp_path):
-    from stable_baselines3.common.logger import configure
-
     import gymnasium as gym
+    from stable_baselines3.common.logger import configure
 
     env = gym.make("Pendulum-v1", max_episode_steps=50)
     model = TDMPCPC2(env, policy_objective=objective, learning_starts=100, pretrain_steps=5, discount=0.9, seed=0,

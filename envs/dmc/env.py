@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs._renderers import release_at_exit
 from envs._gl import configure_headless_gl
+from envs._renderers import release_at_exit
 from envs.dmc.tasks import resolve
 
 configure_headless_gl()
