@@ -66,7 +66,7 @@ def benchmark(
         wrapped_rates.append(steps / wrapped_time)
     raw.close()
     wrapped.close()
-    overhead = statistics.median(r / w - 1.0 for r, w in zip(raw_rates, wrapped_rates))
+    overhead = statistics.median(r / w - 1.0 for r, w in zip(raw_rates, wrapped_rates, strict=True))
     return {
         "raw": statistics.median(raw_rates),
         "wrapped": statistics.median(wrapped_rates),

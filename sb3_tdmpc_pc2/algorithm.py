@@ -542,7 +542,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         mean, std = np.empty_like(scaled), np.empty_like(scaled)
         if by_pi.any():
             decision = self.policy.act(obs[th.as_tensor(by_pi)], deterministic=False, use_planner=False)
-            for out, value in zip((scaled, mean, std), decision[:3]):
+            for out, value in zip((scaled, mean, std), decision[:3], strict=True):
                 out[by_pi] = value.cpu().numpy()
         if not by_pi.all():
             planned = ~by_pi
@@ -556,7 +556,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 if self._warm_start is None or self._warm_start.shape[0] != self.n_envs:
                     self._warm_start = th.zeros(self.n_envs, *decision.warm_start.shape[1:], device=self.device)
                 self._warm_start[rows] = decision.warm_start
-            for out, value in zip((scaled, mean, std), decision[:3]):
+            for out, value in zip((scaled, mean, std), decision[:3], strict=True):
                 out[planned] = value.cpu().numpy()
             self._plan_std_log.append(float(std[planned].mean()))
         return scaled, mean, std
@@ -722,7 +722,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if groups is None or any(
             not group_list or not opt.state.get(group_list[0].params[0]) or
             opt.state[group_list[0].params[0]].get("exp_avg") is not group_list[0].exp_avgs[0]
-            for opt, group_list in zip((model_opt, pi_opt), groups)
+            for opt, group_list in zip((model_opt, pi_opt), groups, strict=True)
         ):
             groups = self._adam_groups = (adam_groups(model_opt), adam_groups(pi_opt))
         refresh_learning_rates(model_opt, groups[0])

@@ -554,7 +554,7 @@ def report(
 
     estimates = {algo: interval_estimates(data["mean_reward"], reps) for algo, data in results.items()}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, stat in zip(axes, ("iqm", "mean")):
+    for ax, stat in zip(axes, ("iqm", "mean"), strict=True):
         for algo, data in results.items():
             point, ci = estimates[algo][stat]
             ax.plot(data["timesteps"], point, label=algo)
@@ -829,7 +829,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     ]
     plans = [plan_run(spec) for spec in specs]  # every folder checked before any is written
     run_dirs = []
-    for spec, plan in zip(specs, plans):
+    for spec, plan in zip(specs, plans, strict=True):
         if plan == "run":
             prepare_run(spec)
             run_dirs.append(spec.run_dir)

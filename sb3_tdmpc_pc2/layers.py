@@ -141,7 +141,7 @@ def init_weights(module: nn.Module) -> None:
         if module.bias is not None:
             nn.init.zeros_(module.bias)
     elif isinstance(module, EnsembleMLP):
-        for weight, bias in zip(module.weights, module.biases):
+        for weight, bias in zip(module.weights, module.biases, strict=True):
             nn.init.trunc_normal_(weight, std=0.02)
             nn.init.zeros_(bias)
 

@@ -78,7 +78,7 @@ def adam_groups(optimizer: th.optim.Adam) -> list[AdamGroup]:
 
 def refresh_learning_rates(optimizer: th.optim.Optimizer, groups: Sequence[AdamGroup]) -> None:
     """Copy each param group's current ``lr`` (set by the schedule) into its group's 0-d tensor."""
-    for group, fused in zip(optimizer.param_groups, groups):
+    for group, fused in zip(optimizer.param_groups, groups, strict=True):
         fused.lr.fill_(float(group["lr"]))
 
 
@@ -93,7 +93,7 @@ def adam_step(group: AdamGroup, grads: Sequence[th.Tensor]) -> None:
     """One ``torch.optim.Adam`` step of ``group`` (in place), as the optimiser computes it."""
     beta1, beta2 = group.beta1, group.beta2
     for param, grad, exp_avg, exp_avg_sq, step in zip(
-        group.params, grads, group.exp_avgs, group.exp_avg_sqs, group.steps
+        group.params, grads, group.exp_avgs, group.exp_avg_sqs, group.steps, strict=True
     ):
         step.add_(1.0)
         exp_avg.lerp_(grad, 1.0 - beta1)

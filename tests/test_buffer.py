@@ -158,6 +158,6 @@ def test_pickle_round_trip(tmp_path):
     a = buffer.sample(64)
     np.random.seed(4)
     b = loaded.sample(64)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.numpy(), y.numpy())
     assert loaded.final_observations.keys() == buffer.final_observations.keys()

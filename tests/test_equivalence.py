@@ -250,7 +250,7 @@ def test_compiled_losses_equal_eager():
     (eager_total, eager_grads, latents), (total, grads, _) = results
     th.testing.assert_close(total, eager_total, rtol=1e-5, atol=1e-6)
     assert len(grads) == len(eager_grads)
-    for g, e in zip(grads, eager_grads):
+    for g, e in zip(grads, eager_grads, strict=True):
         th.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
     plan_mean, plan_std = th.rand(3, 8, 2) * 2 - 1, th.rand(3, 8, 2) + 0.05
     values = []

@@ -39,7 +39,7 @@ def test_two_hot_matches_reference():
     expected = [{51: 0.688179, 52: 0.311821}, {43: 0.263813, 44: 0.736187}, {60: 0.602795, 61: 0.397205}, {100: 1.0}]
     encoded = two_hot(x, *BINS)
     assert encoded.shape == (4, 101)
-    for row, nonzero in zip(encoded, expected):
+    for row, nonzero in zip(encoded, expected, strict=True):
         dense = np.zeros(101)
         for index, weight in nonzero.items():
             dense[index] = weight

@@ -68,7 +68,7 @@ def test_adam_step_equals_torch_adam_over_steps_with_a_changing_learning_rate():
     (group,) = adam_groups(shadow)
     for step in range(5):
         grads = [th.randn_like(p) for p in params]
-        for p, g in zip(params, grads):
+        for p, g in zip(params, grads, strict=True):
             p.grad = g.clone()
         for g_ in optimizer.param_groups:
             g_["lr"] = 1e-2 / (step + 1)
@@ -76,9 +76,9 @@ def test_adam_step_equals_torch_adam_over_steps_with_a_changing_learning_rate():
         group.lr.fill_(1e-2 / (step + 1))
         with th.no_grad():
             adam_step(group, grads)
-    for p, q in zip(params, group.params):
+    for p, q in zip(params, group.params, strict=True):
         th.testing.assert_close(q, p.detach(), rtol=1e-6, atol=1e-7)
-    for p, q in zip(params, group.params):  # the state lives in the optimiser's own tensors
+    for p, q in zip(params, group.params, strict=True):  # the state lives in the optimiser's own tensors
         assert shadow.state[q]["step"].item() == 5
         th.testing.assert_close(shadow.state[q]["exp_avg"], optimizer.state[p]["exp_avg"], rtol=1e-6, atol=1e-8)
 
@@ -87,15 +87,15 @@ def test_clip_grads_equals_clip_grad_norm():
     th.manual_seed(0)
     grads = [th.randn(3, 4) * 10, th.randn(7) * 10]
     params = [th.nn.Parameter(th.zeros_like(g)) for g in grads]
-    for p, g in zip(params, grads):
+    for p, g in zip(params, grads, strict=True):
         p.grad = g.clone()
     norm = th.nn.utils.clip_grad_norm_(params, 5.0)
     clipped, total = clip_grads(grads, 5.0)
     th.testing.assert_close(total, norm)
-    for p, g in zip(params, clipped):
+    for p, g in zip(params, clipped, strict=True):
         th.testing.assert_close(g, p.grad)
     unclipped, _ = clip_grads(grads, 1e6)  # below the bound: unchanged
-    for g, u in zip(grads, unclipped):
+    for g, u in zip(grads, unclipped, strict=True):
         th.testing.assert_close(u, g)
 
 
@@ -120,11 +120,11 @@ def test_fused_update_run_eagerly_equals_the_eager_update(objective):
                 with th.no_grad():
                     stats.append(model._fused_update(data, *groups))
         results.append(stats)
-    for a, b in zip(*results):
+    for a, b in zip(*results, strict=True):
         assert a.keys() == b.keys()
         for key in a:
             th.testing.assert_close(b[key].float(), a[key].detach().float(), rtol=1e-5, atol=1e-6, msg=key)
-    for (name, p), q in zip(eager.policy.named_parameters(), fused.policy.parameters()):
+    for (name, p), q in zip(eager.policy.named_parameters(), fused.policy.parameters(), strict=True):
         th.testing.assert_close(q, p, rtol=1e-5, atol=1e-6, msg=name)
     for optimizer_name in ("model_optimizer", "pi_optimizer"):
         a = getattr(eager.policy, optimizer_name).state_dict()["state"]
@@ -197,7 +197,7 @@ def test_compiled_decision_and_update_equal_eager():
         th.manual_seed(1)
         decisions.append(model.policy.act(obs, None, deterministic=False))
     assert not compiled.policy._plan_fn.fell_back
-    for a, b in zip(*decisions):
+    for a, b in zip(*decisions, strict=True):
         th.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
     stats = []
     for model in (eager, compiled):
@@ -206,9 +206,9 @@ def test_compiled_decision_and_update_equal_eager():
         model.policy.set_training_mode(True)
         stats.append([model._update(16) for _ in range(3)])
     assert not compiled._fused_step.fell_back
-    for a, b in zip(*stats):
+    for a, b in zip(*stats, strict=True):
         for key in a:
             th.testing.assert_close(b[key].float(), a[key].detach().float(), rtol=1e-4, atol=1e-5, msg=key)
-    for (name, p), q in zip(eager.policy.named_parameters(), compiled.policy.parameters()):
+    for (name, p), q in zip(eager.policy.named_parameters(), compiled.policy.parameters(), strict=True):
         th.testing.assert_close(q, p, rtol=1e-4, atol=1e-6, msg=name)
     th._dynamo.reset()
