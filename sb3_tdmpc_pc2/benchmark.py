@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import os
 import pathlib
@@ -41,6 +42,7 @@ from sb3_tdmpc_pc2.algorithm import TDMPCPC2
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer
 from sb3_tdmpc_pc2.flops import Matmul, NetworkShapes, plan_flops, plan_matmuls, update_flops, update_matmuls
+from sb3_tdmpc_pc2.policy import TDMPCPolicy
 
 MARK_START, MARK_END = "<!-- benchmark:start -->", "<!-- benchmark:end -->"
 SECTION_TITLE = "## Planner and update (python -m sb3_tdmpc_pc2.benchmark)"
@@ -224,6 +226,16 @@ def _figures(name: str, timing: Timing, flops: int) -> dict[str, float]:
     }
 
 
+def _planning_call(policy: TDMPCPolicy, obs: th.Tensor, warm: th.Tensor, deterministic: bool) -> Callable[[], None]:
+    """A call that plans for ``obs`` from the warm start the previous call left, as collection does."""
+    state = {"warm": warm}
+
+    def act() -> None:
+        state["warm"] = policy.act(obs, state["warm"], deterministic=deterministic).warm_start
+
+    return act
+
+
 def bench_config(
     model_size: int | None, obs_dim: int, action_dim: int, n_envs_list: Sequence[int], device: th.device,
     probe: MatmulProbe, repeats: int, warmup: int, batch_size: int | None, compile: bool = False, **kwargs: Any,
@@ -242,11 +254,7 @@ def bench_config(
     policy.set_training_mode(False)
     for n_envs in n_envs_list:
         obs = th.randn(n_envs, obs_dim, device=device)
-        state = {"warm": th.zeros(n_envs, config.horizon, action_dim, device=device)}
-
-        def act() -> None:
-            state["warm"] = policy.act(obs, state["warm"], deterministic=True).warm_start
-
+        act = _planning_call(policy, obs, th.zeros(n_envs, config.horizon, action_dim, device=device), True)
         out[f"plan_first_call_s_n{n_envs}"] = _time_once(act, device)
         timing = time_with_probe(act, probe, repeats, warmup)
         flops = plan_flops(shapes, config, n_envs)
@@ -315,18 +323,14 @@ def bench_cpu_small(
             model = _build(obs_dim, action_dim, None, device, None, compile=compiled, **cpu_small_keywords())
             policy = model.policy
             obs = th.randn(1, obs_dim, device=device)
-            state = {"warm": th.zeros(1, model.horizon, action_dim, device=device)}
-
-            def act() -> None:
-                state["warm"] = policy.act(obs, state["warm"], deterministic=False).warm_start
-
+            act = _planning_call(policy, obs, th.zeros(1, model.horizon, action_dim, device=device), False)
             policy.set_training_mode(False)
             act()
             out[f"plan_ms{suffix}"] = 1e3 * time_with_probe(act, probe, repeats, warmup).median_s
             _fill(model.replay_buffer, 600)
             policy.set_training_mode(True)
             model._update(model.batch_size)
-            timing = time_with_probe(lambda: model._update(model.batch_size), probe, repeats, warmup)
+            timing = time_with_probe(functools.partial(model._update, model.batch_size), probe, repeats, warmup)
             out[f"update_ms{suffix}"] = 1e3 * timing.median_s
             settings = cpu_small_settings(model)
         if reference_path is not None:

@@ -1,6 +1,7 @@
 """compare: a tiny grid as local Ray tasks, a crashed run that resumes, rliable aggregation and the report."""
 
 import contextlib
+import functools
 import json
 import os
 import pickle
@@ -337,7 +338,7 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
         assert wait_until(lambda: listening(port)), (tmp_path / "node_0.log").read_text()[-3000:]
         start(f"--address=127.0.0.1:{port}")  # it waits for the head's node itself
         for index in (0, 1):
-            assert wait_until(lambda: started(index)), (tmp_path / f"node_{index}.log").read_text()[-3000:]
+            assert wait_until(functools.partial(started, index)), (tmp_path / f"node_{index}.log").read_text()[-3000:]
         assert wait_until(lambda: alive_nodes() == 2, seconds=30)  # registered with the head
 
         conf = tmp_path / "conf"
