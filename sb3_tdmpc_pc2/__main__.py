@@ -25,12 +25,16 @@ def default_threads(model_size: int, preset: str | None) -> int | None:
 
 def main(argv: list[str] | None = None) -> float:
     parser = argparse.ArgumentParser(prog="python -m sb3_tdmpc_pc2", description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium ID, e.g. Pendulum-v1, cartpole-swingup, h1hand-run")
+    parser.add_argument(
+        "--env", default="Pendulum-v1", help="Gymnasium ID, e.g. Pendulum-v1, cartpole-swingup, h1hand-run"
+    )
     parser.add_argument("--algo", choices=["tdmpcpc2", "tdmpc2"], default="tdmpcpc2")
     parser.add_argument("--timesteps", type=int, default=3000)
     parser.add_argument("--model-size", type=int, default=None, choices=[1, 5, 19, 48, 317],
                         help="world-model size (default: 1, or the preset's)")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="a named configuration (see presets.py)")
+    parser.add_argument(
+        "--preset", choices=sorted(PRESETS), default=None, help="a named configuration (see presets.py)"
+    )
     parser.add_argument("--tiny", action="store_true", help="the 'cpu-demo' preset: a tiny model and planner")
     parser.add_argument("--learning-starts", type=int, default=None, help="seed steps (default max(1000, 5 L))")
     parser.add_argument("--threads", type=int, default=None,
@@ -52,7 +56,10 @@ def main(argv: list[str] | None = None) -> float:
                  verbose=1, **kwargs)
     model.learn(args.timesteps, progress_bar=not args.no_progress_bar)
     mean_reward, std_reward = evaluate_policy(model, model.get_env(), n_eval_episodes=args.eval_episodes)
-    print(f"{args.algo} on {args.env} after {model.num_timesteps} steps: mean return {mean_reward:.1f} +/- {std_reward:.1f}")
+    print(
+        f"{args.algo} on {args.env} after {model.num_timesteps} steps: "
+        f"mean return {mean_reward:.1f} +/- {std_reward:.1f}"
+    )
     if args.save:
         model.save(args.save)
         print(f"saved to {args.save}")

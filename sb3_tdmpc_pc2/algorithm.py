@@ -253,7 +253,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.policy_objective = resolve_policy_objective(policy_objective)
         self.prior_coef, self.scale_threshold, self.entropy_coef = prior_coef, scale_threshold, entropy_coef
         self.awac_lambda, self.nominal_policy_prob = awac_lambda, nominal_policy_prob
-        self.rho, self.consistency_coef, self.reward_coef, self.value_coef = rho, consistency_coef, reward_coef, value_coef
+        self.rho, self.consistency_coef, self.reward_coef, self.value_coef = (
+            rho,
+            consistency_coef,
+            reward_coef,
+            value_coef,
+        )
         self.enc_lr_scale, self.grad_clip_norm = enc_lr_scale, grad_clip_norm
         self.num_bins, self.vmin, self.vmax, self.model_size = num_bins, vmin, vmax, model_size
         self.episodic = episodic
@@ -496,7 +501,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             self._use_compiled(True)
             self.logger.info(
                 "Compiling the planner and the losses (torch.compile): the first plan and the first updates take a "
-                "few minutes (seconds once Inductor's cache is warm). policy_kwargs=dict(compile=False) keeps them eager."
+                "few minutes (seconds once Inductor's cache is warm). "
+                "policy_kwargs=dict(compile=False) keeps them eager."
             )
         if self._total_timesteps <= self.learning_starts:
             warnings.warn(
@@ -907,7 +913,9 @@ class TDMPC2(TDMPCPC2):
     """TD-MPC2: :class:`TDMPCPC2` with the policy constraint off (``policy_objective="tdmpc2"``: the Q term
     alone), for side-by-side runs."""
 
-    def __init__(self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs):
+    def __init__(
+        self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs
+    ):
         objective = kwargs.setdefault("policy_objective", "tdmpc2")
         if resolve_policy_objective(objective) != "tdmpc2":
             raise ValueError(

@@ -269,7 +269,9 @@ def bench_config(
     out["update_first_call_s"] = _time_once(lambda: model._update(batch_size), device)
     timing = time_with_probe(lambda: model._update(batch_size), probe, repeats, warmup)
     out.update(_figures("update", timing, update_flops(shapes, batch_size, config.horizon)))
-    layer_limit = LayerShapeProbe(device, update_matmuls(shapes, batch_size, config.horizon)).measure(max(3, repeats // 2))
+    layer_limit = LayerShapeProbe(device, update_matmuls(shapes, batch_size, config.horizon)).measure(
+        max(3, repeats // 2)
+    )
     out["update_layer_limit_ms"] = 1e3 * layer_limit
     out["update_layer_ratio"] = timing.median_s / layer_limit
     out["plan_gflop"] = out.get("plan_gflop_n1", float("nan"))
@@ -283,7 +285,8 @@ def cpu_small_keywords() -> dict[str, Any]:
 
 
 def cpu_small_settings(model: TDMPCPC2) -> dict[str, Any]:
-    """The sizes of ``model`` in the reference agent's terms (:func:`~sb3_tdmpc_pc2.reference_agent.reference_config`)."""
+    """The sizes of ``model`` in the reference agent's terms
+    (:func:`~sb3_tdmpc_pc2.reference_agent.reference_config`)."""
     size, config = model.policy.size, model.planner_config
     return dict(latent_dim=size.latent_dim, mlp_dim=size.mlp_dim, enc_dim=size.enc_dim,
                 num_enc_layers=size.num_enc_layers, num_q=size.num_q, batch_size=model.batch_size,
@@ -449,7 +452,9 @@ def bench_learn(
     return clock.figures()
 
 
-def compile_seconds(model_size: int | str, obs_dim: int, action_dim: int, cache_dir: str, threads: int) -> dict[str, float]:
+def compile_seconds(
+    model_size: int | str, obs_dim: int, action_dim: int, cache_dir: str, threads: int
+) -> dict[str, float]:
     """Seconds of the first (compiling) plan and update of a fresh process whose Inductor caches live
     in ``cache_dir``: a cold cache when the folder is new, a warm one when a process filled it before."""
     env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache_dir}
@@ -475,7 +480,9 @@ def _compile_time_child(spec: str) -> dict[str, float]:
     return {"plan_s": plan_s, "update_s": update_s}
 
 
-def learn_peak_rss_mb(model_size: int, obs_dim: int, action_dim: int, buffer_steps: int, threads: int) -> dict[str, float]:
+def learn_peak_rss_mb(
+    model_size: int, obs_dim: int, action_dim: int, buffer_steps: int, threads: int
+) -> dict[str, float]:
     """Peak RSS of a fresh process that runs ``learn`` (planning and updates) with a full replay buffer
     of ``buffer_steps`` synthetic transitions."""
     command = [sys.executable, "-m", "sb3_tdmpc_pc2.benchmark", "--memory-child",
@@ -504,7 +511,11 @@ def _memory_child(spec: str) -> dict[str, float]:
     buffer.full, buffer.pos = True, 0
     model.learning_starts, model.pretrain_steps = 0, 2
     model.learn(10)
-    return {"peak_rss_mb": peak_rss_mb(), "buffer_gb": buffer.nbytes / 1e9, "buffer_bytes_per_step": buffer.nbytes / buffer.buffer_size}
+    return {
+        "peak_rss_mb": peak_rss_mb(),
+        "buffer_gb": buffer.nbytes / 1e9,
+        "buffer_bytes_per_step": buffer.nbytes / buffer.buffer_size,
+    }
 
 
 def buffer_bytes_per_step(obs_dim: int, action_dim: int, steps: int = 10_000) -> float:
@@ -649,8 +660,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         with tempfile.TemporaryDirectory(prefix="inductor-cache-") as cache:
             cold = compile_seconds(size if size == CPU_SMALL else int(size), *_dims(dims), cache, threads)
             warm = compile_seconds(size if size == CPU_SMALL else int(size), *_dims(dims), cache, threads)
-        compile_times[f"{size}_{dims}" if size == CPU_SMALL else f"{size}M_{dims}"] = {"cold_plan_s": cold["plan_s"], "cold_update_s": cold["update_s"],
-                                            "warm_plan_s": warm["plan_s"], "warm_update_s": warm["update_s"]}
+        compile_times[f"{size}_{dims}" if size == CPU_SMALL else f"{size}M_{dims}"] = {
+            "cold_plan_s": cold["plan_s"],
+            "cold_update_s": cold["update_s"],
+            "warm_plan_s": warm["plan_s"],
+            "warm_update_s": warm["update_s"],
+        }
         print(f"compile {size}M {dims}: cold plan {cold['plan_s']:.1f} s, update {cold['update_s']:.1f} s; "
               f"warm plan {warm['plan_s']:.1f} s, update {warm['update_s']:.1f} s")
     memory: dict[str, float] = {}
@@ -689,8 +704,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             (c for k, c in configs.items() if k.endswith("_compiled") == bool(suffix)), None
         )
         if headline is not None:
-            results.update({f"plan_ms{suffix}": headline["plan_ms_n1"], f"plan_ratio{suffix}": headline["plan_ratio_n1"],
-                            f"update_ms{suffix}": headline["update_ms"], f"update_ratio{suffix}": headline["update_ratio"]})
+            results.update(
+                {
+                    f"plan_ms{suffix}": headline["plan_ms_n1"],
+                    f"plan_ratio{suffix}": headline["plan_ratio_n1"],
+                    f"update_ms{suffix}": headline["update_ms"],
+                    f"update_ratio{suffix}": headline["update_ratio"],
+                }
+            )
     if device.type == "cuda":
         results["peak_gpu_mb"] = th.cuda.max_memory_allocated(device) / 2**20
     print(f"peak RSS {results['peak_rss_mb']:.0f} MB; load average after {load_after[0]:.2f}")
@@ -710,8 +731,12 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
         cells = [f"`{key}`"]
         cells += [f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" if f"plan_ms_n{n}" in c else "–"
                   for n in n_envs]
-        cells += [f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×; {c[f'plan_layer_ratio_n{n}']:.2f}×)"
-                  if f"plan_ms_n{n}" in c else "–" for n in n_envs]
+        cells += [
+            f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×; {c[f'plan_layer_ratio_n{n}']:.2f}×)"
+            if f"plan_ms_n{n}" in c
+            else "–"
+            for n in n_envs
+        ]
         cells += [f"{c['update_ms']:.0f}",
                   f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×; {c['update_layer_ratio']:.2f}×)"]
         shares = ", ".join(f"{c[f'plan_cpu_share_n{n}']:.2f}" if f"plan_ms_n{n}" in c else "–" for n in n_envs)
@@ -732,8 +757,10 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
         for key, e in results["learn"].items():
             isolated = e.get("isolated_plan_update_ms")
             isolated_text = "" if isolated is None else f" ({isolated:.0f})"
-            lines.append(f"| `{key}` | {e['steps_per_s']:.2f} | {e['plan_ms'] + e['update_ms']:.0f}{isolated_text} | "
-                         f"{e['plan_update_bound']:.2f} | {e['fraction_of_bound']:.2f} | {e['plan_update_share']:.2f} |")
+            lines.append(
+                f"| `{key}` | {e['steps_per_s']:.2f} | {e['plan_ms'] + e['update_ms']:.0f}{isolated_text} | "
+                f"{e['plan_update_bound']:.2f} | {e['fraction_of_bound']:.2f} | {e['plan_update_share']:.2f} |"
+            )
         lines.append("")
     small = results.get("cpu_small") or {}
     if small:
@@ -764,14 +791,20 @@ def cpu_small_rows(small: dict[str, dict[str, float]]) -> list[str]:
                          f"{e[f'speedup_{mode}']:.1f}×"] if "reference_plan_ms" in e else ["–", "–", "–"]
             lines.append(f"| `{dims}` {mode} | {e[f'plan_ms_{mode}']:.2f} | {e[f'update_ms_{mode}']:.2f} | "
                          + " | ".join(reference) + " |")
-    lines += ["", "| cpu_small `learn`, 1 thread, compiled | env steps/s | plan + update ms per step | 1 / (plan + update) "
-              "| fraction | time in plan + update |", "|---|---:|---:|---:|---:|---:|"]
+    lines += [
+        "",
+        "| cpu_small `learn`, 1 thread, compiled | env steps/s | plan + update ms per step | 1 / (plan + update) "
+        "| fraction | time in plan + update |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for dims, e in small.items():
         if "learn_steps_per_s" in e:
             env = CPU_SMALL_LEARN_ENVS.get(_dims(dims), dims)
-            lines.append(f"| `{env}` | {e['learn_steps_per_s']:.0f} | {e['learn_plan_ms'] + e['learn_update_ms']:.2f} | "
-                         f"{e['learn_plan_update_bound']:.0f} | {e['learn_fraction_of_bound']:.2f} | "
-                         f"{e['learn_plan_update_share']:.2f} |")
+            lines.append(
+                f"| `{env}` | {e['learn_steps_per_s']:.0f} | {e['learn_plan_ms'] + e['learn_update_ms']:.2f} | "
+                f"{e['learn_plan_update_bound']:.0f} | {e['learn_fraction_of_bound']:.2f} | "
+                f"{e['learn_plan_update_share']:.2f} |"
+            )
     return [*lines, ""]
 
 
@@ -805,7 +838,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     if args.compile_time_child or args.memory_child:  # a measurement in a fresh process
         th.set_num_threads(args.threads or 1)
-        child = _compile_time_child(args.compile_time_child) if args.compile_time_child else _memory_child(args.memory_child)
+        child = (
+            _compile_time_child(args.compile_time_child)
+            if args.compile_time_child
+            else _memory_child(args.memory_child)
+        )
         print(json.dumps(child))
         return child
     results = run(args)

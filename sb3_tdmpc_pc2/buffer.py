@@ -102,7 +102,15 @@ class PlannerReplayBuffer(ReplayBuffer):
     @property
     def nbytes(self) -> int:
         """Bytes held by the arrays (the side table of final observations is small and left out)."""
-        arrays = (self.observations, self.actions, self.plan_mean, self.plan_std, self.rewards, self.dones, self.timeouts)
+        arrays = (
+            self.observations,
+            self.actions,
+            self.plan_mean,
+            self.plan_std,
+            self.rewards,
+            self.dones,
+            self.timeouts,
+        )
         return sum(a.nbytes for a in arrays)
 
     def add(
@@ -136,7 +144,8 @@ class PlannerReplayBuffer(ReplayBuffer):
             if not np.all(np.isfinite(value)):
                 raise ValueError(
                     f"Non-finite {name} (NaN or inf) reached the replay buffer: {value}. Find where the env "
-                    "produces it, or wrap the env in stable_baselines3.common.vec_env.VecCheckNan to stop at the source."
+                    "produces it, or wrap the env in stable_baselines3.common.vec_env.VecCheckNan "
+                    "to stop at the source."
                 )
         for name, value in (("action", action), ("planner mean", plan_mean), ("planner std", plan_std)):
             if not np.all(np.isfinite(value)):

@@ -180,7 +180,9 @@ def run(spec: RunSpec) -> None:
     hyperparams, n_envs, normalize = _hyperparams(spec)
     env = make_vec_env(spec.env, n_envs=n_envs, seed=spec.seed)
     eval_env = make_vec_env(spec.env, n_envs=1, seed=spec.seed + 10_000)
-    checkpoint = json.loads((ckpt_dir / "checkpoint.json").read_text()) if (ckpt_dir / "checkpoint.json").exists() else None
+    checkpoint = (
+        json.loads((ckpt_dir / "checkpoint.json").read_text()) if (ckpt_dir / "checkpoint.json").exists() else None
+    )
     if normalize is not None:
         if checkpoint is not None:
             env = VecNormalize.load(str(ckpt_dir / checkpoint["vecnormalize"]), env)
@@ -198,7 +200,9 @@ def run(spec: RunSpec) -> None:
         start = 0
     tdmpc = spec.algo in TDMPC_ALGOS
     columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if tdmpc else ())]
-    rows = [line for line in eval_path.read_text().splitlines()[1:] if int(line.split(",")[0]) <= start] if start else []
+    rows = (
+        [line for line in eval_path.read_text().splitlines()[1:] if int(line.split(",")[0]) <= start] if start else []
+    )
     eval_path.write_text("\n".join([",".join(columns), *rows]) + "\n")  # drop evaluations after the checkpoint
     began = time.time()
     node = os.environ.get(NODE_VARIABLE, socket.gethostname())
@@ -223,7 +227,9 @@ def run(spec: RunSpec) -> None:
         def _init_callback(self) -> None:
             self.value_bias = None
             if tdmpc:
-                self.value_bias = ValueBiasCallback(spec.env, n_eval_episodes=spec.eval_episodes, seed=spec.seed + 20_000)
+                self.value_bias = ValueBiasCallback(
+                    spec.env, n_eval_episodes=spec.eval_episodes, seed=spec.seed + 20_000
+                )
                 self.value_bias.init_callback(self.model)
             self.last = self.model.num_timesteps
             self.last_eval = int(rows[-1].split(",")[0]) if rows else -1
@@ -396,7 +402,9 @@ class ProgressReporter:
             self.write(f"compare: {label}: attempt {progress['attempt']} {where} ({progress['timesteps']} steps)")
         total, done_steps = progress["timesteps"], progress["steps"] - progress["start_step"]
         rate = done_steps / max(progress["time"] - progress["started"], 1e-9) if done_steps > 0 else None
-        rows = (run_dir / "evaluations.csv").read_text().splitlines()[1:] if (run_dir / "evaluations.csv").exists() else []
+        rows = (
+            (run_dir / "evaluations.csv").read_text().splitlines()[1:] if (run_dir / "evaluations.csv").exists() else []
+        )
         for row in rows:
             step, mean_reward = int(row.split(",")[0]), float(row.split(",")[1])
             if step <= seen["step"]:
@@ -474,9 +482,9 @@ def _run_grid(run_dirs: Sequence[str], backend: str, address: str | None, num_cp
             ray.init(**kwargs)
         except ConnectionError as error:  # ray.exceptions.AuthenticationError among them
             raise ValueError(
-                f"--address {address}: could not join the Ray cluster: {error} (README.md, \"Ray cluster\", lists the "
-                "steps: the same RAY_AUTH_TOKEN, or ~/.ray/auth_token, on every node and here; or RAY_AUTH_MODE=disabled "
-                "everywhere on a trusted machine.)"
+                f'--address {address}: could not join the Ray cluster: {error} (README.md, "Ray cluster", lists the '
+                "steps: the same RAY_AUTH_TOKEN, or ~/.ray/auth_token, on every node and here; "
+                "or RAY_AUTH_MODE=disabled everywhere on a trusted machine.)"
             ) from error
     try:
         task = ray.remote(num_cpus=threads, max_retries=max_retries, retry_exceptions=True)(_execute)
@@ -587,7 +595,9 @@ def report(
         (line,) = axes[0].plot(data["timesteps"], point, label=algo)
         axes[0].fill_between(data["timesteps"], ci[0], ci[1], alpha=0.25)
         axes[1].plot(data["timesteps"], data["q_estimate"].mean(0), color=line.get_color(), label=f"{algo}: Q estimate")
-        axes[1].plot(data["timesteps"], data["mc_return"].mean(0), "--", color=line.get_color(), label=f"{algo}: MC return")
+        axes[1].plot(
+            data["timesteps"], data["mc_return"].mean(0), "--", color=line.get_color(), label=f"{algo}: MC return"
+        )
     axes[0].axhline(0.0, color="k", lw=0.8)
     axes[0].set(title=f"{env}: value bias of pi (IQM, 95% CI)", xlabel="environment steps", ylabel="(Q - V) / |V|  [%]")
     axes[1].set(title="Q(s0, pi(s0)) vs discounted return (mean)", xlabel="environment steps")
@@ -618,7 +628,9 @@ def report(
             f"{fmt(*estimates[algo]['mean'])} | {pi_return} | {value_bias} | {data['seconds'].mean() / 60:.1f} |"
         )
     if report_steps:
-        lines += steps_table(results, estimates, bias, report_steps, load_reference(reference, env) if reference else {})
+        lines += steps_table(
+            results, estimates, bias, report_steps, load_reference(reference, env) if reference else {}
+        )
     overshoots = [f"{algo} ran {data['steps_run'].max()} steps for --timesteps {data['steps_requested'].max()}"
                   for algo, data in results.items() if (data["steps_run"] > data["steps_requested"]).any()]
     if overshoots:
@@ -647,8 +659,10 @@ def steps_table(
             i = int(at[-1])
             label = str(step) if data["timesteps"][i] == step else f"{step} (at {data['timesteps'][i]})"
             value_bias = cell(*bias[algo]["iqm"], i) if algo in bias else "-"
-            lines.append(f"| {algo} | {label} | {cell(*estimates[algo]['iqm'], i)} | {cell(*estimates[algo]['mean'], i)} "
-                         f"| {value_bias} |")
+            lines.append(
+                f"| {algo} | {label} | {cell(*estimates[algo]['iqm'], i)} | {cell(*estimates[algo]['mean'], i)} "
+                f"| {value_bias} |"
+            )
     for name, frame in published.items():
         for step in steps:
             rewards = frame.loc[frame["step"] == step, "reward"]
@@ -661,21 +675,31 @@ def steps_table(
 # ---------------------------------------------------------------------------------------------- CLI
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m sb3_tdmpc_pc2.compare",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--env", required=True, help="environment ID, e.g. cartpole-swingup")
-    parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2", "sac", "ppo"],
-                        help="algorithms or variants: NAME reads CONF_DIR/NAME.yml, whose algo: key names a variant's algorithm")
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=["tdmpcpc2", "tdmpc2", "sac", "ppo"],
+        help="algorithms or variants: NAME reads CONF_DIR/NAME.yml, whose algo: key names a variant's algorithm",
+    )
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")
     parser.add_argument("--timesteps", type=int, required=True, help="environment steps per run")
-    parser.add_argument("--eval-freq", type=int, default=None, help="steps between evaluations (default: timesteps / 10)")
+    parser.add_argument(
+        "--eval-freq", type=int, default=None, help="steps between evaluations (default: timesteps / 10)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (planner and pi)")
     parser.add_argument("--save-freq", type=int, default=None, help="steps between checkpoints (default: eval-freq)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: compare/ENV)")
     parser.add_argument("--conf-dir", type=Path, default=None, help="folder of NAME.yml (default: zoo_configs)")
     parser.add_argument("--reference", type=Path, default=None, help="published curves: DIR/NAME/ENV.csv")
     parser.add_argument("--backend", choices=["ray", "local"], default="ray", help="Ray tasks or a local process pool")
-    parser.add_argument("--address", default=None, help="Ray cluster to join ('auto' or HOST:PORT); default: a local one")
+    parser.add_argument(
+        "--address", default=None, help="Ray cluster to join ('auto' or HOST:PORT); default: a local one"
+    )
     parser.add_argument("--num-cpus", type=int, default=None, help="cores of a local Ray / pool (default: all)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads per run (default: cores / parallel runs, at least 1; 1 on a cluster)")
@@ -705,8 +729,10 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
     for name in names:
         config = conf_dir / f"{name}.yml"
         if not config.is_file():
-            raise ValueError(f"--algos {name}: no config {config}. Give the name of a file in {conf_dir} (without .yml), "
-                             "or pass --conf-dir.")
+            raise ValueError(
+                f"--algos {name}: no config {config}. Give the name of a file in {conf_dir} (without .yml), "
+                "or pass --conf-dir."
+            )
         algo = _read_yaml(config).get("algo", name)
         if algo not in ALGOS:
             where = (f"{config} says algo: {algo}" if algo != name

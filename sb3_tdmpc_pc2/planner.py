@@ -158,7 +158,9 @@ def plan(
         score = score / score.sum(1, keepdim=True)
         weights = (score / (score.sum(1, keepdim=True) + 1e-9))[None, :, :, None]
         mean = (weights * elite_actions).sum(2)
-        std = (weights * (elite_actions - mean.unsqueeze(2)).pow(2)).sum(2).sqrt().clamp_(config.min_std, config.max_std)
+        std = (
+            (weights * (elite_actions - mean.unsqueeze(2)).pow(2)).sum(2).sqrt().clamp_(config.min_std, config.max_std)
+        )
 
     # Sample one elite in proportion to its score (Gumbel-max: stays on the device).
     gumbel = -th.log(-th.log(th.rand_like(score).clamp_(1e-20, 1.0)))

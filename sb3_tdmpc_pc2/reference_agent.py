@@ -32,7 +32,8 @@ def find_reference_package(path: Path) -> Path:
         if (root / REFERENCE_PACKAGE / f"{REFERENCE_PACKAGE}.py").is_file():
             return root
     raise ValueError(
-        f"--reference-path {path}: no {REFERENCE_PACKAGE}/{REFERENCE_PACKAGE}.py there or in {path / REFERENCE_PACKAGE}. "
+        f"--reference-path {path}: no {REFERENCE_PACKAGE}/{REFERENCE_PACKAGE}.py there "
+        f"or in {path / REFERENCE_PACKAGE}. "
         "Give a checkout of DarthUtopian/tdmpc_square_public (or the folder holding its tdmpc_square package)."
     )
 

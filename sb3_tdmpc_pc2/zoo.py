@@ -111,7 +111,11 @@ def sample_tdmpc_params(
 
 
 def _population(num_samples: int) -> dict[str, int]:
-    return {"num_samples": num_samples, "num_elites": max(1, num_samples // 8), "num_pi_trajs": max(1, num_samples * 3 // 64)}
+    return {
+        "num_samples": num_samples,
+        "num_elites": max(1, num_samples // 8),
+        "num_pi_trajs": max(1, num_samples * 3 // 64),
+    }
 
 
 def convert_tdmpc_params(sampled_params: dict[str, Any]) -> dict[str, Any]:

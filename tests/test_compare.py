@@ -103,8 +103,14 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
             assert re.fullmatch(rf"done, 300 steps in \dm\d\ds \({len(attempts)} attempts?\)", lines[-1])
             # The run's log carries SB3's metrics (it used to hold only the hyperparameters).
             log = (out / "runs" / algo / f"seed_{seed}" / "stdout.log").read_text()
-            for key in ("| rollout/", "ep_rew_mean", "| train/", "consistency_loss" if algo == "tdmpcpc2" else "actor_loss",
-                        "| eval/", "mean_reward"):
+            for key in (
+                "| rollout/",
+                "ep_rew_mean",
+                "| train/",
+                "consistency_loss" if algo == "tdmpcpc2" else "actor_loss",
+                "| eval/",
+                "mean_reward",
+            ):
                 assert key in log, (algo, seed, key)
 
 
@@ -134,7 +140,11 @@ def test_local_backend_resumes_ppo_with_its_normalisation(tmp_path):
     run = out / "runs" / "ppo" / "seed_0"
     info = json.loads((run / "run.json").read_text())
     assert [a["start_step"] for a in info["attempts"]] == [0, 128] and info["done"]
-    assert {p.name for p in (run / "checkpoint").iterdir()} == {"checkpoint.json", "model_256.zip", "vecnormalize_256.pkl"}
+    assert {p.name for p in (run / "checkpoint").iterdir()} == {
+        "checkpoint.json",
+        "model_256.zip",
+        "vecnormalize_256.pkl",
+    }
     with open(run / "checkpoint" / "vecnormalize_256.pkl", "rb") as file:
         # 256 steps and the first reset of each attempt: the statistics of the first 128 steps carried over
         assert pickle.load(file).obs_rms.count == pytest.approx(256 + 2, abs=0.01)
@@ -160,9 +170,30 @@ def test_ppo_variant_evaluates_on_the_grid_and_reports_the_steps_it_ran(tmp_path
     conf.mkdir()
     (conf / "ppo_small.yml").write_text(PPO_VARIANT)
     out = tmp_path / "out"
-    table = main(["--env", "Pendulum-v1", "--algos", "ppo_small", "--seeds", "1", "--timesteps", "150", "--eval-freq", "50",
-                  "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf), "--backend", "local",
-                  "--bootstrap-reps", "20"])
+    table = main(
+        [
+            "--env",
+            "Pendulum-v1",
+            "--algos",
+            "ppo_small",
+            "--seeds",
+            "1",
+            "--timesteps",
+            "150",
+            "--eval-freq",
+            "50",
+            "--eval-episodes",
+            "1",
+            "--out",
+            str(out),
+            "--conf-dir",
+            str(conf),
+            "--backend",
+            "local",
+            "--bootstrap-reps",
+            "20",
+        ]
+    )
     run = out / "runs" / "ppo_small" / "seed_0"
     # Rollouts of 2 x 64 steps: PPO stops at 256; evaluations on the grid up to 150, then at the last step.
     assert [int(r.split(",")[0]) for r in (run / "evaluations.csv").read_text().splitlines()[1:]] == [50, 100, 150, 256]
@@ -205,7 +236,9 @@ def test_derived_variants_run_side_by_side_under_their_names(tmp_path):
     rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines() if line.startswith("| ")]
     assert {"tdmpcpc2", "awac"} <= set(rows)
     # --report-steps: one row per algo and step; 150 falls back to the last evaluation before it (none here)
-    at_steps = [line.split(" | ")[:2] for line in table.split("At selected steps")[1].splitlines() if line.startswith("| ")]
+    at_steps = [
+        line.split(" | ")[:2] for line in table.split("At selected steps")[1].splitlines() if line.startswith("| ")
+    ]
     assert ["| tdmpcpc2", "200"] in at_steps and ["| awac", "200"] in at_steps
     assert not any(step.startswith("150") for _, step in at_steps)
     spec = json.loads((out / "runs" / "awac" / "seed_0" / "spec.json").read_text())
@@ -261,7 +294,11 @@ def test_rerun_extends_a_longer_request_and_refuses_other_settings(tmp_path):
     assert [(a["start_step"], a["end_step"]) for a in info["attempts"]] == [(0, 200), (200, 300)] and info["done"]
     assert [int(r.split(",")[0]) for r in (run / "evaluations.csv").read_text().splitlines()[1:]] == [100, 200, 300]
     assert "| sac | 1 | 300 |" in table
-    assert {p.name for p in (run / "checkpoint").iterdir()} == {"checkpoint.json", "model_300.zip", "replay_buffer_300.pkl"}
+    assert {p.name for p in (run / "checkpoint").iterdir()} == {
+        "checkpoint.json",
+        "model_300.zip",
+        "replay_buffer_300.pkl",
+    }
     from stable_baselines3 import SAC
 
     assert SAC.load(run / "final_model.zip").num_timesteps == 300
@@ -269,7 +306,9 @@ def test_rerun_extends_a_longer_request_and_refuses_other_settings(tmp_path):
     with pytest.raises(ValueError, match=r"other settings \(eval_episodes: stored 1, now 2\).*another --out"):
         main([*args, "--timesteps", "300", "--eval-episodes", "2"])
     (conf / "sac.yml").write_text(TINY_SAC.replace("batch_size: 32", "batch_size: 64"))
-    with pytest.raises(ValueError, match=r"other settings \(hyperparams: stored .*'batch_size': 32.*now .*'batch_size': 64"):
+    with pytest.raises(
+        ValueError, match=r"other settings \(hyperparams: stored .*'batch_size': 32.*now .*'batch_size': 64"
+    ):
         main([*args, "--timesteps", "300"])
     (conf / "sac.yml").write_text(TINY_SAC)
     with pytest.raises(ValueError, match="--timesteps 300, more than 200"):
@@ -345,9 +384,31 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
         conf.mkdir()
         (conf / "sac.yml").write_text(TINY_SAC)
         out = tmp_path / "out"
-        command = [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--env", "Pendulum-v1", "--algos", "sac", "--seeds", "2",
-                   "--timesteps", "200", "--eval-freq", "100", "--eval-episodes", "1", "--out", str(out),
-                   "--conf-dir", str(conf), "--address", f"127.0.0.1:{port}", "--bootstrap-reps", "20"]
+        command = [
+            sys.executable,
+            "-m",
+            "sb3_tdmpc_pc2.compare",
+            "--env",
+            "Pendulum-v1",
+            "--algos",
+            "sac",
+            "--seeds",
+            "2",
+            "--timesteps",
+            "200",
+            "--eval-freq",
+            "100",
+            "--eval-episodes",
+            "1",
+            "--out",
+            str(out),
+            "--conf-dir",
+            str(conf),
+            "--address",
+            f"127.0.0.1:{port}",
+            "--bootstrap-reps",
+            "20",
+        ]
         result = subprocess.run(command, env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert result.returncode == 0, result.stderr[-3000:]
         lines = result.stdout.splitlines()
@@ -364,8 +425,14 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
         # Without the token, the driver is refused with the fix (Ray's own message, and where the steps are).
         no_token = {key: value for key, value in env.items() if key != "RAY_AUTH_TOKEN"}
         no_token["HOME"] = str(tmp_path)  # no ~/.ray/auth_token either
-        result = subprocess.run([*command, "--out", str(tmp_path / "out2")], env=no_token, cwd=ROOT, capture_output=True,
-                                text=True, timeout=120)
+        result = subprocess.run(
+            [*command, "--out", str(tmp_path / "out2")],
+            env=no_token,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert result.returncode != 0
         error = result.stderr.strip().splitlines()[-1]
         assert error.startswith(f"compare: error: --address 127.0.0.1:{port}: could not join the Ray cluster: ")

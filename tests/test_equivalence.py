@@ -132,7 +132,9 @@ def test_batched_value_estimate_equals_each_env_alone(world_model, monkeypatch):
         th.manual_seed(6)
         noise = th.randn(3, 30, 3)[env : env + 1]  # the policy noise the batched call drew for this env
         monkeypatch.setattr(th, "randn_like", lambda mu, noise=noise: noise.expand_as(mu))
-        single = estimate_value_fast(world_model, z_env, a_env, 0.9, weights, world_model.project_latent(z_env, weights))
+        single = estimate_value_fast(
+            world_model, z_env, a_env, 0.9, weights, world_model.project_latent(z_env, weights)
+        )
         monkeypatch.undo()
         monkeypatch.setattr(world_model, "random_q_heads", lambda n=2: th.tensor([1, 3]))
         # Matmul rounding differs with the batch shape (~1e-7 relative per layer), and symexp of the
@@ -289,7 +291,8 @@ def test_soft_cross_entropy_equals_the_dense_two_hot_form_with_gradients():
 
     th.manual_seed(9)
     logits = th.randn(3, 4, 6, 101, requires_grad=True)  # (heads, H, B, bins): targets broadcast over heads
-    targets = th.cat([th.randn(4, 5, 1) * 30, th.tensor([1e6, -1e6, 0.0, 5.0]).reshape(4, 1, 1)], dim=1)  # past the edges
+    # some targets (±1e6) lie far past the edges of the bins
+    targets = th.cat([th.randn(4, 5, 1) * 30, th.tensor([1e6, -1e6, 0.0, 5.0]).reshape(4, 1, 1)], dim=1)
     fast = soft_cross_entropy(logits, targets, 101, -10.0, 10.0)
     upstream = th.randn_like(fast)
     (grad_fast,) = th.autograd.grad(fast, logits, upstream)

@@ -25,7 +25,9 @@ BINS = (101, -10.0, 10.0)
 
 
 def close(actual, expected, atol=1e-5):
-    np.testing.assert_allclose(np.asarray(actual, dtype=np.float64), np.asarray(expected, dtype=np.float64), atol=atol, rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(actual, dtype=np.float64), np.asarray(expected, dtype=np.float64), atol=atol, rtol=1e-5
+    )
 
 
 def test_symlog_symexp():

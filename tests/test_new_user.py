@@ -80,7 +80,9 @@ def test_preset_with_explicit_overrides():
 
 
 def test_cli_tiny_is_the_cpu_demo_preset(tmp_path):
-    cli_main(["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")])
+    cli_main(
+        ["--tiny", "--timesteps", "50", "--eval-episodes", "1", "--no-progress-bar", "--save", str(tmp_path / "m")]
+    )
     model = TDMPCPC2.load(tmp_path / "m.zip")
     assert model.num_samples == 64 and model.policy.size.latent_dim == 32 and model.pretrain_steps == 300
 
@@ -112,12 +114,16 @@ def test_the_burst_reports_its_progress_and_logs_train_metrics(tmp_path, tiny_kw
 
 def test_load_or_set_env_with_other_spaces_names_both_and_the_env(tmp_path, tiny_kwargs):
     TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
-    message = (r"The env 'MountainCarContinuous-v0' does not fit the model saved at .*m\.zip: the model has observation "
-               r"space Box\(\[-1\. -1\. -8\.\], \[1\. 1\. 8\.\], \(3,\), float32\) .* the env has Box\(.*\(2,\), float32\)")
+    message = (
+        r"The env 'MountainCarContinuous-v0' does not fit the model saved at .*m\.zip: the model has observation "
+        r"space Box\(\[-1\. -1\. -8\.\], \[1\. 1\. 8\.\], \(3,\), float32\) .* the env has Box\(.*\(2,\), float32\)"
+    )
     with pytest.raises(ValueError, match=message):
         TDMPCPC2.load(tmp_path / "m.zip", env=gym.make("MountainCarContinuous-v0"))
     model = TDMPCPC2.load(tmp_path / "m.zip")
-    with pytest.raises(ValueError, match=r"The env 'MountainCarContinuous-v0' does not fit this model: .*\(3,\).*\(2,\)"):
+    with pytest.raises(
+        ValueError, match=r"The env 'MountainCarContinuous-v0' does not fit this model: .*\(3,\).*\(2,\)"
+    ):
         model.set_env(make_vec_env("MountainCarContinuous-v0"))
 
 
@@ -132,8 +138,13 @@ def test_image_observations_are_reported_with_the_envs_own_shape():
 def test_a_foreign_envs_package_is_refused_with_both_paths(tmp_path):
     (tmp_path / "envs").mkdir()
     (tmp_path / "envs" / "__init__.py").write_text("MY_OWN_ENVS = True\n")  # a user's own envs package in the cwd
-    result = subprocess.run([sys.executable, "-c", "import sb3_tdmpc_pc2"], cwd=tmp_path, capture_output=True, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    result = subprocess.run(
+        [sys.executable, "-c", "import sb3_tdmpc_pc2"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert result.returncode != 0
     error = result.stderr.strip().splitlines()[-1]
     mine, ours = (tmp_path / "envs").resolve(), ROOT / "envs"
@@ -172,7 +183,12 @@ def test_readme_paths_resolve_in_a_clone():
     placeholders = {"NAME", "ENV", "ALGO", "DIR", "ENV_N", "SEED"}
     paths = {path for path in paths
              if path.split("/")[0] in tops and not placeholders & {part.split(".")[0] for part in path.split("/")}}
-    assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
+    assert {
+        "zoo_configs/tdmpcpc2.yml",
+        "envs/h1hand/figures.json",
+        "BENCHMARKS.md",
+        "sb3_tdmpc_pc2/presets.py",
+    } <= paths
     assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
 
 
@@ -182,7 +198,9 @@ def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
     message = (r"batch_size=512 needs 515 steps \(horizon 3 \+ batch_size / n_envs\), but buffer_size=300 keeps 300, "
                r"so no update would ever run\. Use buffer_size >= 515 or batch_size <= 297\.")
     with pytest.raises(ValueError, match=message):
-        TDMPCPC2("Pendulum-v1", preset="cpu-demo", buffer_size=300, batch_size=512, learning_starts=200, pretrain_steps=5)
+        TDMPCPC2(
+            "Pendulum-v1", preset="cpu-demo", buffer_size=300, batch_size=512, learning_starts=200, pretrain_steps=5
+        )
     # Fits with one env, not with 8: each env's stream keeps buffer_size // n_envs steps.
     kwargs = {**tiny_kwargs, "buffer_size": 30}  # batch_size 16, horizon 3
     TDMPCPC2("Pendulum-v1", **kwargs).save(tmp_path / "m")
@@ -196,7 +214,9 @@ def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
         predictor.set_env(make_vec_env("Pendulum-v1"))  # to learn: refused
     model = TDMPCPC2.load(tmp_path / "m.zip")
     model.batch_size = 64  # changed after construction (set_env keeps n_envs): refused when the env is set
-    with pytest.raises(ValueError, match=r"batch_size=64 needs 67 steps .* Use buffer_size >= 67 or batch_size <= 27\."):
+    with pytest.raises(
+        ValueError, match=r"batch_size=64 needs 67 steps .* Use buffer_size >= 67 or batch_size <= 27\."
+    ):
         model.set_env(make_vec_env("Pendulum-v1"))
 
 

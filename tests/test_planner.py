@@ -42,7 +42,9 @@ class QuadraticWorld:
 
 
 def config(**kwargs):
-    defaults = dict(horizon=3, iterations=8, num_samples=256, num_elites=32, num_pi_trajs=4, temperature=0.5, discount=0.9)
+    defaults = dict(
+        horizon=3, iterations=8, num_samples=256, num_elites=32, num_pi_trajs=4, temperature=0.5, discount=0.9
+    )
     return PlannerConfig(**{**defaults, **kwargs})
 
 

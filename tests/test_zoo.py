@@ -86,7 +86,9 @@ ENTRIES = [
 def test_every_entry_constructs(algo, env_id, vec_envs, tmp_path):
     """Each entry goes through rl-zoo3's preprocessing and builds its model (one env per ID, shared)."""
     register()
-    manager = ExperimentManager(argparse.Namespace(), algo, env_id, str(tmp_path), config=str(CONFIG_DIR / f"{algo}.yml"))
+    manager = ExperimentManager(
+        argparse.Namespace(), algo, env_id, str(tmp_path), config=str(CONFIG_DIR / f"{algo}.yml")
+    )
     hyperparams, _ = manager.read_hyperparameters()
     hyperparams, *_ = manager._preprocess_hyperparams(hyperparams)
     model = ALGOS[algo](env=vec_envs(env_id), **hyperparams)
@@ -157,9 +159,16 @@ def test_optimize_two_trials_on_sqlite(tmp_path, capsys):
     # The best trial's report lists the whole configuration: params, then the fixed and derived values (issue 20).
     best = study.best_trial
     report_lines = capsys.readouterr().out.split("Best trial:")[1].splitlines()
-    for key, value in {"num_elites": best.params["num_samples"] // 8, "num_pi_trajs": best.params["num_samples"] * 3 // 64,
-                       "buffer_size": 2000, "pretrain_steps": 10, "iterations": 2, "n_envs": 1, "n_timesteps": 250,
-                       "num_samples": best.params["num_samples"]}.items():
+    for key, value in {
+        "num_elites": best.params["num_samples"] // 8,
+        "num_pi_trajs": best.params["num_samples"] * 3 // 64,
+        "buffer_size": 2000,
+        "pretrain_steps": 10,
+        "iterations": 2,
+        "n_envs": 1,
+        "n_timesteps": 250,
+        "num_samples": best.params["num_samples"],
+    }.items():
         assert f"    {key}: {value}" in report_lines, key
     assert best.user_attrs["policy_kwargs"] == {"latent_dim": 16, "mlp_dim": 32, "enc_dim": 32, "num_q": 2}
     assert not set(best.user_attrs) & set(best.params)
@@ -189,7 +198,9 @@ def test_sampler_keeps_the_population_consistent():
         params = sample_tdmpc_params(trial, 1, 1, {})
         assert 1 <= params["num_elites"] <= params["num_samples"] and params["num_pi_trajs"] < params["num_samples"]
         assert set(params) <= set(inspect.signature(TDMPCPC2).parameters)
-    assert sample_tdmpc_params(optuna.trial.FixedTrial({**trial.params, "num_samples": 512}), 1, 1, {})["num_elites"] == 64
+    assert (
+        sample_tdmpc_params(optuna.trial.FixedTrial({**trial.params, "num_samples": 512}), 1, 1, {})["num_elites"] == 64
+    )
 
 
 def test_train_with_subprocess_envs(tmp_path):
@@ -240,7 +251,8 @@ def test_enjoy_without_a_display_does_not_render(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(sys, "platform", "linux")
     capsys.readouterr()
-    main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "5", "--num-threads", "1"])  # as in README
+    # as in README
+    main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "5", "--num-threads", "1"])
     assert "No display: running without rendering (--no-render)" in capsys.readouterr().out
 
 
