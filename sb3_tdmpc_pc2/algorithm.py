@@ -9,7 +9,7 @@ import tempfile
 import warnings
 from collections.abc import Callable, Iterable
 from copy import deepcopy
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -17,6 +17,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -169,7 +170,11 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TDMPCPolicy": TDMPCPolicy, "MlpPolicy": TDMPCPolicy}
     policy: TDMPCPolicy
+    policy_class: type[TDMPCPolicy]
     replay_buffer: PlannerReplayBuffer
+    replay_buffer_class: type[PlannerReplayBuffer] | None
+    observation_space: spaces.Box  # Box spaces only: the replay buffer and the policy refuse others
+    action_space: spaces.Box
 
     @checks_keywords(policy_kwargs=TDMPCPolicy)
     @accepts_preset
@@ -225,8 +230,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if env is None and not (isinstance(policy, type) or policy in self.policy_aliases):
             policy, env = "TDMPCPolicy", policy  # TDMPCPC2("h1hand-run") / TDMPCPC2(env)
         super().__init__(
-            policy,
-            env,  # type: ignore[arg-type]
+            policy,  # type: ignore[arg-type]  # after the swap above: a policy name or class
+            env,  # type: ignore[arg-type]  # after the swap above: an env, an env ID or None
             learning_rate,
             buffer_size=buffer_size,
             learning_starts=0 if learning_starts is None else learning_starts,
@@ -272,7 +277,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 if discount is None or learning_starts is None:
                     episode_length = self._episode_length(self.env, need=discount is None)
                 if discount is None:
-                    self.gamma = episode_discount(episode_length)  # type: ignore[arg-type]
+                    self.gamma = episode_discount(episode_length)  # type: ignore[arg-type]  # need=True: an int
                 if learning_starts is None:
                     self.learning_starts = max(1000, 5 * episode_length) if episode_length else 1000
         if _init_setup_model:
@@ -435,14 +440,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
         is one graph (:mod:`sb3_tdmpc_pc2.train_step`) where the optimisers are plain Adams; otherwise
         each loss is compiled alone and autograd and ``torch.optim`` run between them.
         """
-        objective = {
+        objectives: dict[str, Callable[..., PolicyLoss]] = {
             "tdmpcpc2": policy_loss,
             "tdmpc2": tdmpc2_policy_loss,
             "tdmpc_bc": behaviour_cloning_policy_loss,
             "tdmpc_bc_mean": behaviour_cloning_policy_loss,
             "bc": likelihood_policy_loss,
             "awac": awac_policy_loss,
-        }[self.policy_objective]
+        }
+        objective = objectives[self.policy_objective]
         self._objective = objective
         fused = enabled and all(
             fused_adam_supported(opt) for opt in (self.policy.model_optimizer, self.policy.pi_optimizer)
@@ -492,7 +498,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         tb_log_name: str = "run",
         progress_bar: bool = False,
-    ):
+    ) -> tuple[int, BaseCallback]:
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         keep_freed_memory()  # the update's large temporaries reuse freed memory instead of fresh pages
         if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
@@ -581,16 +587,17 @@ class TDMPCPC2(OffPolicyAlgorithm):
             reward_ = self._vec_normalize_env.get_original_reward()
         else:
             self._last_original_obs, new_obs_, reward_ = self._last_obs, new_obs, reward
-        next_obs = deepcopy(new_obs_)
+        # A Box observation space: observations are arrays, never SB3's dicts of arrays.
+        next_obs = cast(np.ndarray, deepcopy(new_obs_))
         for i, done in enumerate(dones):
             terminal_obs = infos[i].get("terminal_observation")
             if done and terminal_obs is not None:
                 if self._vec_normalize_env is not None:
                     terminal_obs = self._vec_normalize_env.unnormalize_obs(terminal_obs)
-                next_obs[i] = terminal_obs  # type: ignore[index]
-        replay_buffer.add(  # type: ignore[call-arg]
-            self._last_original_obs,  # type: ignore[arg-type]
-            next_obs,  # type: ignore[arg-type]
+                next_obs[i] = terminal_obs
+        cast(PlannerReplayBuffer, replay_buffer).add(  # self.replay_buffer
+            cast(np.ndarray, self._last_original_obs),
+            next_obs,
             buffer_action,
             reward_,
             dones,
@@ -875,7 +882,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         _write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
 
     @classmethod
-    def load(cls, path, env: GymEnv | str | None = None, **kwargs):  # type: ignore[override]
+    def load(  # type: ignore[override]  # device, custom_objects, ... are keywords only, checked by name
+        cls: type[SelfTDMPCPC2],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | str | None = None,
+        **kwargs: Any,
+    ) -> SelfTDMPCPC2:
         """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
         Keywords other than the constructor's and SB3's ``load`` ones are refused."""
         inits = [klass.__init__ for klass in cls.__mro__ if issubclass(klass, TDMPCPC2) and "__init__" in vars(klass)]
@@ -914,8 +926,8 @@ class TDMPC2(TDMPCPC2):
     alone), for side-by-side runs."""
 
     def __init__(
-        self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs
-    ):
+        self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs: Any
+    ) -> None:
         objective = kwargs.setdefault("policy_objective", "tdmpc2")
         if resolve_policy_objective(objective) != "tdmpc2":
             raise ValueError(

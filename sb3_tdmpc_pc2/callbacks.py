@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +12,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_tdmpc_pc2.math import two_hot_inv
+
+if TYPE_CHECKING:
+    from sb3_tdmpc_pc2.algorithm import TDMPCPC2
 
 
 class ValueBiasCallback(BaseCallback):
@@ -74,18 +77,18 @@ class ValueBiasCallback(BaseCallback):
 
     def _obs(self, obs: np.ndarray) -> th.Tensor:
         vec_normalize = self.model.get_vec_normalize_env()
-        if vec_normalize is not None:
-            obs = vec_normalize.normalize_obs(obs)
-        return th.as_tensor(np.asarray(obs, dtype=np.float32), device=self.model.device).reshape(1, -1)
+        normalized = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)
+        return th.as_tensor(np.asarray(normalized, dtype=np.float32), device=self.model.device).reshape(1, -1)
 
     @th.no_grad()
     def evaluate(self) -> dict[str, float]:
         """Run the K episodes of pi, log and return the metrics (keys without the ``eval/`` prefix)."""
         assert self.eval_env is not None
-        policy = self.model.policy
+        model = cast("TDMPCPC2", self.model)  # _init_callback checked that its policy has a world model
+        policy = model.policy
         world_model = policy.world_model
         policy.set_training_mode(False)
-        gamma = self.model.gamma if self.gamma is None else self.gamma
+        gamma = model.gamma if self.gamma is None else self.gamma
         q_estimates, mc_returns, returns = [], [], []
         for episode in range(self.n_eval_episodes):
             obs, _ = self.eval_env.reset(seed=self.seed if episode == 0 else None)
@@ -115,7 +118,7 @@ class ValueBiasCallback(BaseCallback):
             mean_reward, _ = evaluate_policy(
                 self.model, self.eval_env, self.n_planner_episodes, deterministic=True, warn=False
             )
-            metrics["mean_reward"] = float(mean_reward)  # type: ignore[arg-type]
+            metrics["mean_reward"] = float(mean_reward)  # type: ignore[arg-type]  # a float: no return_episode_rewards
         for key, value in metrics.items():
             self.logger.record(f"eval/{key}", value)
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
@@ -130,4 +133,6 @@ class ValueBiasCallback(BaseCallback):
             self.history.setdefault(key, []).append(value)
         if self.log_path is not None:
             os.makedirs(self.log_path, exist_ok=True)
-            np.savez(os.path.join(self.log_path, "value_bias.npz"), **{k: np.array(v) for k, v in self.history.items()})
+            arrays = {k: np.array(v) for k, v in self.history.items()}
+            # numpy's stub types **kwds together with savez's allow_pickle: bool; these keys are metric names
+            np.savez(os.path.join(self.log_path, "value_bias.npz"), **arrays)  # type: ignore[arg-type]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch as th
 import torch.nn.functional as F
@@ -27,7 +28,7 @@ class _MishFunction(th.autograd.Function):
     slower on CPU, and saving the derivative makes the backward a single multiply)."""
 
     @staticmethod
-    def forward(ctx, x: th.Tensor) -> th.Tensor:  # type: ignore[override]
+    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
         e, r = _mish_parts(x)
         out = th.addcmul(x, x, r, value=-2.0)
         derivative = e.add_(e.square()).mul_(r).mul_(r).mul_(x)  # x e (e + 1) r^2
@@ -36,7 +37,7 @@ class _MishFunction(th.autograd.Function):
         return out
 
     @staticmethod
-    def backward(ctx, grad: th.Tensor) -> th.Tensor:  # type: ignore[override]
+    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
         (derivative,) = ctx.saved_tensors
         return grad * derivative
 

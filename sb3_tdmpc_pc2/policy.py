@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -109,6 +109,11 @@ class TDMPCPolicy(BasePolicy):
 
     #: Seed of the planner's random draws in a deterministic call (see the class docstring).
     DETERMINISTIC_PLAN_SEED: ClassVar[int] = 0
+
+    observation_space: spaces.Box  # both Box, as __init__ checks
+    action_space: spaces.Box
+    #: The ``compile`` argument. The public setting keeps its name, which shadows ``nn.Module.compile``.
+    compile: bool | str  # type: ignore[assignment]  # an attribute in place of nn.Module's method
 
     def __init__(
         self,
@@ -284,13 +289,14 @@ class TDMPCPolicy(BasePolicy):
                 th.cuda.default_generators[cuda[0]].manual_seed(self.DETERMINISTIC_PLAN_SEED)
             yield
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    # A Box observation space: the observation is a tensor, never SB3's dict of tensors.
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
         return self.act(observation, deterministic=deterministic).action
 
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic)
 
-    def predict(  # type: ignore[override]
+    def predict(  # type: ignore[override]  # the state is the warm start, an array (SB3: a tuple of arrays)
         self,
         observation: np.ndarray | dict[str, np.ndarray],
         state: tuple[np.ndarray, ...] | np.ndarray | None = None,
@@ -308,7 +314,7 @@ class TDMPCPolicy(BasePolicy):
         if isinstance(state, tuple):  # SB3 recurrent convention: a tuple of arrays
             state = state[0] if len(state) > 0 else None
         warm_start = None if state is None else th.as_tensor(np.asarray(state, dtype=np.float32), device=self.device)
-        decision = self.act(obs_tensor, warm_start, episode_start, deterministic)
+        decision = self.act(cast(th.Tensor, obs_tensor), warm_start, episode_start, deterministic)  # Box: a tensor
         actions = self.unscale_action(decision.action.cpu().numpy().reshape((-1, *self.action_space.shape)))
         new_state = decision.warm_start.cpu().numpy()
         if not vectorized_env:

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_tdmpc_pc2.layers import EnsembleMLP, init_weights, mlp
+from sb3_tdmpc_pc2.layers import EnsembleMLP, NormedLinear, init_weights, mlp
 from sb3_tdmpc_pc2.math import bin_centers, gaussian_log_prob, squashed_log_std, tanh_log_det_jacobian, two_hot_inv
 
 LOG_STD_MIN = -10.0
@@ -78,6 +78,8 @@ class WorldModel(nn.Module):
     space. The target Q ensemble is a Polyak-averaged copy that is never in training mode.
     """
 
+    bins: th.Tensor  #: the two-hot bin centres (a non-persistent buffer)
+
     def __init__(
         self,
         obs_dim: int,
@@ -103,8 +105,9 @@ class WorldModel(nn.Module):
         self.pi = mlp(latent, hidden, 2 * action_dim)
         self.q_ensemble = EnsembleMLP(size.num_q, latent + action_dim, hidden, num_bins, dropout=dropout)
         self.apply(init_weights)
-        nn.init.zeros_(self.reward[-1].weight)
-        nn.init.zeros_(self.reward[-1].bias)
+        reward_out = cast(nn.Linear, self.reward[-1])  # mlp() ends in a plain Linear without simnorm_dim
+        nn.init.zeros_(reward_out.weight)
+        nn.init.zeros_(reward_out.bias)
         self.q_ensemble.zero_output_layer()
         self.target_q_ensemble = copy.deepcopy(self.q_ensemble).requires_grad_(False)
         self.register_buffer("bins", bin_centers(num_bins, vmin, vmax), persistent=False)
@@ -125,7 +128,7 @@ class WorldModel(nn.Module):
 
     def rollout_weights(self) -> RolloutWeights:
         """Stacked first layers of dynamics and reward, for :meth:`rollout_step` (build once per plan)."""
-        first_dyn, first_rew = self.dynamics[0], self.reward[0]
+        first_dyn, first_rew = cast(NormedLinear, self.dynamics[0]), cast(NormedLinear, self.reward[0])
         return RolloutWeights(
             th.cat([first_dyn.weight, first_rew.weight]), th.cat([first_dyn.bias, first_rew.bias]), self.size.latent_dim
         )
@@ -148,8 +151,9 @@ class WorldModel(nn.Module):
         else:
             hidden = projected + F.linear(action, weights.weight[:, weights.latent_dim :])
         hidden_dyn, hidden_rew = hidden.chunk(2, dim=-1)
-        next_z = self.dynamics[1:](self.dynamics[0].post(hidden_dyn))
-        reward = two_hot_inv(self.reward[1:](self.reward[0].post(hidden_rew)), self.bins)
+        first_dyn, first_rew = cast(NormedLinear, self.dynamics[0]), cast(NormedLinear, self.reward[0])
+        next_z = self.dynamics[1:](first_dyn.post(hidden_dyn))
+        reward = two_hot_inv(self.reward[1:](first_rew.post(hidden_rew)), self.bins)
         return next_z, reward
 
     def policy(self, z: th.Tensor, eps: th.Tensor | None = None) -> PolicyOutput:
