@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -147,9 +147,9 @@ class PlannerReplayBuffer(ReplayBuffer):
                     "produces it, or wrap the env in stable_baselines3.common.vec_env.VecCheckNan "
                     "to stop at the source."
                 )
-        for name, value in (("action", action), ("planner mean", plan_mean), ("planner std", plan_std)):
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"Non-finite {name} reached the replay buffer: {value}; the model has diverged.")
+        for name, array in (("action", action), ("planner mean", plan_mean), ("planner std", plan_std)):
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"Non-finite {name} reached the replay buffer: {array}; the model has diverged.")
 
         pos = self.pos
         for env in range(self.n_envs):
@@ -162,8 +162,8 @@ class PlannerReplayBuffer(ReplayBuffer):
         self.dones[pos] = done
         if self.handle_timeout_termination:
             self.timeouts[pos] = [info.get("TimeLimit.truncated", False) for info in infos]
-        for env in np.flatnonzero(done):
-            self.final_observations[(pos, int(env))] = next_obs[env].copy()
+        for done_env in np.flatnonzero(done):
+            self.final_observations[(pos, int(done_env))] = next_obs[done_env].copy()
         self.pos += 1
         if self.pos == self.buffer_size:
             self.full = True
@@ -212,12 +212,13 @@ class PlannerReplayBuffer(ReplayBuffer):
         choice = np.random.choice(np.flatnonzero(valid), size=batch_size)
         return age[choice], env[choice]
 
+    # Windows of horizon + 1 steps (TrajectorySamples), not SB3's single transitions (ReplayBufferSamples).
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> TrajectorySamples:  # type: ignore[override]
         """Sample ``batch_size`` windows uniformly among the valid ones (see the class docstring)."""
         age, env_idx = self._sample_starts(batch_size)
         return self._get_samples(age, env_idx, env)
 
-    def _get_samples(  # type: ignore[override]
+    def _get_samples(  # type: ignore[override]  # windows by (age, env), not SB3's transitions by index
         self, age: np.ndarray, env_idx: np.ndarray, env: VecNormalize | None = None
     ) -> TrajectorySamples:
         horizon = self.horizon
@@ -233,7 +234,7 @@ class PlannerReplayBuffer(ReplayBuffer):
         if self.episodic:
             terminated = (self.dones[steps, env_idx] & ~self.timeouts[steps, env_idx]).astype(np.float32)
         if env is not None:
-            obs = env.normalize_obs(obs).astype(np.float32)
+            obs = cast(np.ndarray, env.normalize_obs(obs)).astype(np.float32)  # an array in, an array out
             rewards = env.normalize_reward(rewards).astype(np.float32)
         return TrajectorySamples(
             observations=self.to_torch(obs, copy=False),

@@ -101,7 +101,7 @@ class Matmul(NamedTuple):
     m: int
     k: int
     n: int
-    count: int = 1
+    count: int = 1  # type: ignore[assignment]  # a field named as callers use it, shadowing tuple.count
 
     @property
     def flops(self) -> int:

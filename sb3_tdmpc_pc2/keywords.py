@@ -10,7 +10,7 @@ from __future__ import annotations
 import difflib
 import functools
 import inspect
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
 Init = TypeVar("Init", bound=Callable[..., None])
@@ -26,7 +26,7 @@ class UnknownKeywordError(TypeError):
     """
 
     def __init__(self, owner: str, unknown: Iterable[str], valid: Iterable[str],
-                 nested: dict[str, Iterable[str]] | None = None) -> None:
+                 nested: Mapping[str, Iterable[str]] | None = None) -> None:
         self.owner, self.unknown = owner, list(unknown)
         self.valid = sorted(name for name in valid if not name.startswith("_"))
         self.suggestions = {key: difflib.get_close_matches(key, self.valid, n=3, cutoff=0.6) for key in self.unknown}
@@ -57,7 +57,7 @@ def keyword_names(init: Callable[..., Any]) -> list[str]:
     return _parameters(init, skip=1)
 
 
-def checks_keywords(**nested: type) -> Callable[[Init], Init]:
+def checks_keywords(**nested: type[Any]) -> Callable[[Init], Init]:
     """Decorate an ``__init__`` so that an unknown keyword raises :class:`UnknownKeywordError` before it runs.
 
     :param nested: ``{keyword: class}``: a keyword whose dict holds the keywords of ``class.__init__``

@@ -53,8 +53,8 @@ def kernel_breakdown(fn: Callable[[], Any], calls: int) -> dict[str, float]:
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(calls):
             fn()
-    totals: dict[str, float] = collections.Counter()
-    counts: dict[str, float] = collections.Counter()
+    totals: dict[str, float] = collections.defaultdict(float)
+    counts: dict[str, float] = collections.defaultdict(float)
     for event in prof.key_averages():
         category = _category(event.key)
         totals[category] += event.self_cpu_time_total / 1e3 / calls
@@ -65,6 +65,7 @@ def kernel_breakdown(fn: Callable[[], Any], calls: int) -> dict[str, float]:
 
 
 def _cumulative(stats: pstats.Stats, file_part: str, function: str) -> float:
+    # Stats.stats: set by the constructor, absent from typeshed's stub
     return sum(entry[3] for (path, _, name), entry in stats.stats.items()  # type: ignore[attr-defined]
                if name == function and file_part in path)
 

@@ -28,13 +28,18 @@ import runpy
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import optuna
 
 import envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
 from sb3_tdmpc_pc2.keywords import UnknownKeywordError
+
+if TYPE_CHECKING:
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    Objective = Callable[[ExperimentManager, optuna.Trial], float]
 
 
 def _config_dir() -> Path:
@@ -138,14 +143,14 @@ def record_configuration(trial: optuna.Trial, hyperparams: dict[str, Any], **set
             trial.set_user_attr(key, json.loads(json.dumps(value, default=repr)))
 
 
-def _records_configuration(objective: Callable[[Any, optuna.Trial], float]) -> Callable[[Any, optuna.Trial], float]:
+def _records_configuration(objective: Objective) -> Objective:
     """Wrap rl-zoo3's ``ExperimentManager.objective`` so that each trial of ours records its whole configuration
     (:func:`record_configuration`) once its params are sampled."""
     if getattr(objective, "records_configuration", False):
         return objective
 
     @functools.wraps(objective)
-    def wrapper(manager: Any, trial: optuna.Trial) -> float:
+    def wrapper(manager: ExperimentManager, trial: optuna.Trial) -> float:
         try:
             return objective(manager, trial)
         finally:
@@ -153,7 +158,7 @@ def _records_configuration(objective: Callable[[Any, optuna.Trial], float]) -> C
                 record_configuration(trial, manager._hyperparams, n_envs=manager.n_envs,
                                      n_timesteps=manager.n_timesteps)
 
-    wrapper.records_configuration = True  # type: ignore[attr-defined]
+    wrapper.records_configuration = True  # type: ignore[attr-defined]  # a marker on the function object
     return wrapper
 
 
@@ -163,11 +168,16 @@ def register() -> None:
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
-    for name, algo in {"tdmpcpc2": TDMPCPC2, "tdmpc2": TDMPC2}.items():
+    ours: dict[str, type[TDMPCPC2]] = {"tdmpcpc2": TDMPCPC2, "tdmpc2": TDMPC2}
+    for name, algo in ours.items():
         ALGOS[name] = algo
         HYPERPARAMS_SAMPLER[name] = sample_tdmpc_params
         HYPERPARAMS_CONVERTER[name] = convert_tdmpc_params
-    ExperimentManager.objective = _records_configuration(ExperimentManager.objective)  # type: ignore[method-assign]
+    # rl-zoo3 has no hook for this: its method is replaced by the wrapped one (mypy refuses both the method
+    # assignment and a plain callable in a method's place)
+    ExperimentManager.objective = _records_configuration(  # type: ignore[method-assign, assignment]
+        ExperimentManager.objective
+    )
 
 
 def with_default_config(args: Sequence[str]) -> list[str]:
