@@ -9,6 +9,7 @@ settings are used, at ``--model-size``). For full experiments use the rl-zoo3 fr
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -47,7 +48,9 @@ def main(argv: list[str] | None = None) -> float:
     args = parser.parse_args(argv)
 
     preset = "cpu-demo" if args.tiny else args.preset
-    kwargs = {} if args.model_size is None and preset is not None else {"model_size": args.model_size or 1}
+    kwargs: dict[str, Any] = {}  # the algorithm's keywords besides those given below
+    if args.model_size is not None or preset is None:
+        kwargs["model_size"] = args.model_size or 1
     threads = args.threads if args.threads is not None else default_threads(kwargs.get("model_size", 1), preset)
     if threads is not None:
         th.set_num_threads(threads)
@@ -55,7 +58,9 @@ def main(argv: list[str] | None = None) -> float:
     model = algo(args.env, preset=preset, learning_starts=args.learning_starts, seed=args.seed, device=args.device,
                  verbose=1, **kwargs)
     model.learn(args.timesteps, progress_bar=not args.no_progress_bar)
-    mean_reward, std_reward = evaluate_policy(model, model.get_env(), n_eval_episodes=args.eval_episodes)
+    env = model.get_env()
+    assert env is not None  # the env it was made with
+    mean_reward, std_reward = evaluate_policy(model, env, n_eval_episodes=args.eval_episodes)
     print(
         f"{args.algo} on {args.env} after {model.num_timesteps} steps: "
         f"mean return {mean_reward:.1f} +/- {std_reward:.1f}"
@@ -63,7 +68,7 @@ def main(argv: list[str] | None = None) -> float:
     if args.save:
         model.save(args.save)
         print(f"saved to {args.save}")
-    return mean_reward
+    return mean_reward  # type: ignore[return-value]  # a float: no return_episode_rewards
 
 
 if __name__ == "__main__":

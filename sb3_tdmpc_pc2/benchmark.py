@@ -30,7 +30,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import gymnasium as gym
 import numpy as np
@@ -379,7 +379,8 @@ class _StepClock(BaseCallback):
         self.update_s: list[float] = []
 
     def _init_callback(self) -> None:
-        model, policy = self.model, self.model.policy
+        model = cast(TDMPCPC2, self.model)  # bench_learn times our models only
+        policy = model.policy
         plan, update = policy.act, model._update
 
         def timed(fn: Callable[..., Any], into: list[float]) -> Callable[..., Any]:
@@ -393,8 +394,9 @@ class _StepClock(BaseCallback):
                 return result
             return wrapper
 
-        policy.act = timed(plan, self.plan_s)
-        model._update = timed(update, self.update_s)
+        # Timed for this run: instance attributes in place of the methods.
+        policy.act = timed(plan, self.plan_s)  # type: ignore[method-assign]
+        model._update = timed(update, self.update_s)  # type: ignore[method-assign]
 
     def _on_step(self) -> bool:
         if self.num_timesteps > self.start_after:

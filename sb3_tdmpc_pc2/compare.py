@@ -58,7 +58,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -159,7 +159,7 @@ def run(spec: RunSpec) -> None:
     run_dir, ckpt_dir = Path(spec.run_dir), Path(spec.run_dir) / "checkpoint"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     info_path, eval_path = run_dir / "run.json", run_dir / "evaluations.csv"
-    info = json.loads(info_path.read_text()) if info_path.exists() else {"attempts": [], "done": False}
+    info: dict[str, Any] = json.loads(info_path.read_text()) if info_path.exists() else {"attempts": [], "done": False}
     if info["done"]:
         return
     import torch as th
@@ -191,9 +191,10 @@ def run(spec: RunSpec) -> None:
         eval_env = VecNormalize(eval_env, training=False, **{**normalize, "norm_reward": False})
     if checkpoint is not None:
         model = ALGOS[spec.algo].load(ckpt_dir / checkpoint["model"], env=env, device=spec.device)
-        if checkpoint.get("replay_buffer"):
-            model.load_replay_buffer(ckpt_dir / checkpoint["replay_buffer"])
-            restore_replay_buffer(model.replay_buffer)
+        if checkpoint.get("replay_buffer"):  # written for off-policy models only
+            off_policy = cast(OffPolicyAlgorithm, model)
+            off_policy.load_replay_buffer(ckpt_dir / checkpoint["replay_buffer"])
+            restore_replay_buffer(off_policy.replay_buffer)
         start = model.num_timesteps
     else:
         model = ALGOS[spec.algo](env=env, seed=spec.seed, device=spec.device, **hyperparams)
@@ -277,22 +278,23 @@ def run(spec: RunSpec) -> None:
             with eval_path.open("a") as file:
                 file.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in values) + "\n")
             self.last_eval = self.num_timesteps
-            self.logger.record("eval/mean_reward", float(mean))
+            self.logger.record("eval/mean_reward", float(mean))  # type: ignore[arg-type]  # no return_episode_rewards
             progress.update(steps=self.num_timesteps, time=time.time())
             _atomic_write(run_dir / PROGRESS_FILE, lambda file: file.write(json.dumps(progress).encode()))
 
         def checkpoint(self) -> None:
             steps = self.num_timesteps
-            names = {"model": f"model_{steps}.zip", "timesteps": steps}
-            _atomic_write(ckpt_dir / names["model"], self.model.save)
+            model_name = f"model_{steps}.zip"
+            names: dict[str, str | int] = {"model": model_name, "timesteps": steps}
+            _atomic_write(ckpt_dir / model_name, self.model.save)
             if hasattr(self.model, "replay_buffer"):
-                names["replay_buffer"] = f"replay_buffer_{steps}.pkl"
+                names["replay_buffer"] = buffer_name = f"replay_buffer_{steps}.pkl"
                 buffer = self.model.replay_buffer
-                _atomic_write(ckpt_dir / names["replay_buffer"], lambda file: dump_replay_buffer(buffer, file))
+                _atomic_write(ckpt_dir / buffer_name, lambda file: dump_replay_buffer(buffer, file))
             vec_normalize = self.model.get_vec_normalize_env()
             if vec_normalize is not None:
-                names["vecnormalize"] = f"vecnormalize_{steps}.pkl"
-                _atomic_write(ckpt_dir / names["vecnormalize"], lambda file: pickle.dump(vec_normalize, file))
+                names["vecnormalize"] = normalize_name = f"vecnormalize_{steps}.pkl"
+                _atomic_write(ckpt_dir / normalize_name, lambda file: pickle.dump(vec_normalize, file))
             _atomic_write(ckpt_dir / "checkpoint.json", lambda f: f.write(json.dumps(names).encode()))
             save_info(steps)
             self.last_checkpoint = steps
@@ -303,7 +305,7 @@ def run(spec: RunSpec) -> None:
     callback = RunCallback()
     if spec.timesteps > start:
         # Off-policy algorithms dump their metrics every log_interval episodes (SB3's default: 4); every episode here.
-        log_interval = {"log_interval": 1} if isinstance(model, OffPolicyAlgorithm) else {}
+        log_interval: dict[str, Any] = {"log_interval": 1} if isinstance(model, OffPolicyAlgorithm) else {}
         model.learn(spec.timesteps - start, callback=callback, reset_num_timesteps=start == 0, **log_interval)
     else:  # resumed after the last step (a crash between the final checkpoint and done)
         callback.init_callback(model)
@@ -517,7 +519,11 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
     return results
 
 
-def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+#: ``{"iqm": (point, ci), "mean": (point, ci)}``, as :func:`interval_estimates` returns them
+Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> Estimates:
     """IQM and mean over runs of ``scores`` ``(runs, steps)`` per step, with 95 % stratified-bootstrap CIs.
 
     :return: ``{"iqm": (point (steps,), ci (2, steps)), "mean": ...}``
@@ -641,7 +647,7 @@ def report(
 
 
 def steps_table(
-    results: dict[str, dict[str, np.ndarray]], estimates: dict[str, Any], bias: dict[str, Any],
+    results: dict[str, dict[str, np.ndarray]], estimates: dict[str, Estimates], bias: dict[str, Estimates],
     steps: Sequence[int], published: dict[str, Any],
 ) -> list[str]:
     """Markdown rows of IQM and mean return [95 % CI] and value bias at each of ``steps``, per algorithm."""
