@@ -39,6 +39,7 @@ def benchmark(
     seed = 0
     raw = suite.load(*resolve(env_id), task_kwargs={"random": seed})
     wrapped = gym.make(env_id, action_repeat=action_repeat)
+    assert isinstance(wrapped.action_space, gym.spaces.Box)  # DMCEnv's Box(-1, 1)
     act_dim = wrapped.action_space.shape[0]
     actions = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(steps, act_dim)).astype(np.float32)
     raw.reset()

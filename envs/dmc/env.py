@@ -61,6 +61,8 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 25}
+    observation_space: spaces.Box
+    action_space: spaces.Box
 
     def __init__(
         self,
@@ -144,7 +146,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply ``action`` for ``action_repeat`` dm-control steps; return the summed reward."""
-        if self._action_scale is not None:
+        if self._action_scale is not None and self._action_offset is not None:  # both set, or neither
             action = action * self._action_scale + self._action_offset
         dm_env = self._dm_env
         total_reward = 0.0
@@ -159,7 +161,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = not terminated and (timestep.last() or self._elapsed_steps >= self.episode_length)
         return self._flatten(timestep.observation), total_reward, terminated, truncated, {}
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """An ``(H, W, 3)`` ``uint8`` frame from dm-control's physics when ``render_mode="rgb_array"``."""
         frame = self._env.render()
         if frame is not None and not self._releases_renderer:

@@ -45,7 +45,9 @@ def main() -> None:
         env = gym.make(f"h1hand-{task}", render_mode="rgb_array", width=args.width, height=args.height)
         env.reset(seed=0)
         path = args.out / f"h1hand-{task}.png"
-        write_png(path, env.render())
+        frame = env.render()
+        assert isinstance(frame, np.ndarray)  # render_mode="rgb_array": one frame
+        write_png(path, frame)
         env.close()
         print(path)
 
