@@ -8,6 +8,7 @@ rounding (tested).
 from __future__ import annotations
 
 import math
+from typing import SupportsFloat
 
 _SIGMOIDS = ("gaussian", "linear", "quadratic")
 
@@ -31,18 +32,18 @@ def _sigmoid_scale(sigmoid: str, value_at_margin: float) -> float:
     return math.sqrt(1 - value_at_margin)
 
 
-def tolerance(x: float, bounds: tuple[float, float] = (0.0, 0.0), margin: float = 0.0,
+def tolerance(x: SupportsFloat, bounds: tuple[float, float] = (0.0, 0.0), margin: float = 0.0,
               sigmoid: str = "gaussian", value_at_margin: float = 0.1) -> float:
     """1 when ``bounds[0] <= x <= bounds[1]``; outside, ``sigmoid`` of the distance to the nearest bound over
-    ``margin`` (``value_at_margin`` at one margin), or 0 when ``margin`` is 0."""
+    ``margin`` (``value_at_margin`` at one margin), or 0 when ``margin`` is 0. ``x``: a float or a numpy scalar."""
     _check(bounds, margin, sigmoid, value_at_margin)
-    x = float(x)
+    value = float(x)
     lower, upper = bounds
-    if lower <= x <= upper:
+    if lower <= value <= upper:
         return 1.0
     if margin == 0:
         return 0.0
-    scaled = (lower - x if x < lower else x - upper) / margin * _sigmoid_scale(sigmoid, value_at_margin)
+    scaled = (lower - value if value < lower else value - upper) / margin * _sigmoid_scale(sigmoid, value_at_margin)
     if sigmoid == "gaussian":
         return math.exp(-0.5 * scaled**2)
     if abs(scaled) >= 1:
