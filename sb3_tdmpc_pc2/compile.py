@@ -120,8 +120,8 @@ def maybe_compile(
         except Exception as error:  # noqa: BLE001 - any compiler failure falls back to eager
             warnings.warn(f"torch.compile of {fn.__name__} failed ({error!r}); running it eagerly.", stacklevel=2)
             current[0] = fn
-            call.fell_back = True  # type: ignore[attr-defined]
+            call.fell_back = True  # type: ignore[attr-defined]  # a flag on the function object
             return fn(*args, **kwargs)
 
-    call.fell_back = False  # type: ignore[attr-defined]
-    return call  # type: ignore[return-value]
+    call.fell_back = False  # type: ignore[attr-defined]  # a flag on the function object
+    return call  # type: ignore[return-value]  # functools.wraps: it stands for fn, same signature

@@ -75,6 +75,6 @@ def checks_keywords(**nested: type[Any]) -> Callable[[Init], Init]:
                 raise UnknownKeywordError(type(self).__name__, unknown, valid, homes)
             return init(self, *args, **kwargs)
 
-        return wrapper  # type: ignore[return-value]
+        return wrapper  # type: ignore[return-value]  # functools.wraps: it stands for init, same signature
 
     return decorate

@@ -75,4 +75,4 @@ def accepts_preset(init: Init) -> Init:
         explicit = {key: value for key, value in bound.arguments.items() if key != "self"}
         return init(self, **apply_preset(name, explicit))
 
-    return wrapper  # type: ignore[return-value]
+    return wrapper  # type: ignore[return-value]  # functools.wraps: it stands for init, same signature
