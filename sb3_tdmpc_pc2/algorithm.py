@@ -9,7 +9,7 @@ import tempfile
 import warnings
 from collections.abc import Callable, Iterable
 from copy import deepcopy
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -17,12 +17,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage, unwrap_vec_wrapper
 
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
@@ -169,7 +170,11 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TDMPCPolicy": TDMPCPolicy, "MlpPolicy": TDMPCPolicy}
     policy: TDMPCPolicy
+    policy_class: type[TDMPCPolicy]
     replay_buffer: PlannerReplayBuffer
+    replay_buffer_class: type[PlannerReplayBuffer] | None
+    observation_space: spaces.Box  # Box spaces only: the replay buffer and the policy refuse others
+    action_space: spaces.Box
 
     @checks_keywords(policy_kwargs=TDMPCPolicy)
     @accepts_preset
@@ -225,8 +230,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if env is None and not (isinstance(policy, type) or policy in self.policy_aliases):
             policy, env = "TDMPCPolicy", policy  # TDMPCPC2("h1hand-run") / TDMPCPC2(env)
         super().__init__(
-            policy,
-            env,  # type: ignore[arg-type]
+            policy,  # type: ignore[arg-type]  # after the swap above: a policy name or class
+            env,  # type: ignore[arg-type]  # after the swap above: an env, an env ID or None
             learning_rate,
             buffer_size=buffer_size,
             learning_starts=0 if learning_starts is None else learning_starts,
@@ -253,7 +258,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self.policy_objective = resolve_policy_objective(policy_objective)
         self.prior_coef, self.scale_threshold, self.entropy_coef = prior_coef, scale_threshold, entropy_coef
         self.awac_lambda, self.nominal_policy_prob = awac_lambda, nominal_policy_prob
-        self.rho, self.consistency_coef, self.reward_coef, self.value_coef = rho, consistency_coef, reward_coef, value_coef
+        self.rho, self.consistency_coef, self.reward_coef, self.value_coef = (
+            rho,
+            consistency_coef,
+            reward_coef,
+            value_coef,
+        )
         self.enc_lr_scale, self.grad_clip_norm = enc_lr_scale, grad_clip_norm
         self.num_bins, self.vmin, self.vmax, self.model_size = num_bins, vmin, vmax, model_size
         self.episodic = episodic
@@ -267,7 +277,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 if discount is None or learning_starts is None:
                     episode_length = self._episode_length(self.env, need=discount is None)
                 if discount is None:
-                    self.gamma = episode_discount(episode_length)  # type: ignore[arg-type]
+                    self.gamma = episode_discount(episode_length)  # type: ignore[arg-type]  # need=True: an int
                 if learning_starts is None:
                     self.learning_starts = max(1000, 5 * episode_length) if episode_length else 1000
         if _init_setup_model:
@@ -430,14 +440,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
         is one graph (:mod:`sb3_tdmpc_pc2.train_step`) where the optimisers are plain Adams; otherwise
         each loss is compiled alone and autograd and ``torch.optim`` run between them.
         """
-        objective = {
+        objectives: dict[str, Callable[..., PolicyLoss]] = {
             "tdmpcpc2": policy_loss,
             "tdmpc2": tdmpc2_policy_loss,
             "tdmpc_bc": behaviour_cloning_policy_loss,
             "tdmpc_bc_mean": behaviour_cloning_policy_loss,
             "bc": likelihood_policy_loss,
             "awac": awac_policy_loss,
-        }[self.policy_objective]
+        }
+        objective = objectives[self.policy_objective]
         self._objective = objective
         fused = enabled and all(
             fused_adam_supported(opt) for opt in (self.policy.model_optimizer, self.policy.pi_optimizer)
@@ -487,7 +498,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         tb_log_name: str = "run",
         progress_bar: bool = False,
-    ):
+    ) -> tuple[int, BaseCallback]:
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         keep_freed_memory()  # the update's large temporaries reuse freed memory instead of fresh pages
         if reset_num_timesteps or not hasattr(self, "_episode_starts_rollout"):
@@ -496,7 +507,8 @@ class TDMPCPC2(OffPolicyAlgorithm):
             self._use_compiled(True)
             self.logger.info(
                 "Compiling the planner and the losses (torch.compile): the first plan and the first updates take a "
-                "few minutes (seconds once Inductor's cache is warm). policy_kwargs=dict(compile=False) keeps them eager."
+                "few minutes (seconds once Inductor's cache is warm). "
+                "policy_kwargs=dict(compile=False) keeps them eager."
             )
         if self._total_timesteps <= self.learning_starts:
             warnings.warn(
@@ -542,7 +554,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         mean, std = np.empty_like(scaled), np.empty_like(scaled)
         if by_pi.any():
             decision = self.policy.act(obs[th.as_tensor(by_pi)], deterministic=False, use_planner=False)
-            for out, value in zip((scaled, mean, std), decision[:3]):
+            for out, value in zip((scaled, mean, std), decision[:3], strict=True):
                 out[by_pi] = value.cpu().numpy()
         if not by_pi.all():
             planned = ~by_pi
@@ -556,7 +568,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
                 if self._warm_start is None or self._warm_start.shape[0] != self.n_envs:
                     self._warm_start = th.zeros(self.n_envs, *decision.warm_start.shape[1:], device=self.device)
                 self._warm_start[rows] = decision.warm_start
-            for out, value in zip((scaled, mean, std), decision[:3]):
+            for out, value in zip((scaled, mean, std), decision[:3], strict=True):
                 out[planned] = value.cpu().numpy()
             self._plan_std_log.append(float(std[planned].mean()))
         return scaled, mean, std
@@ -575,16 +587,17 @@ class TDMPCPC2(OffPolicyAlgorithm):
             reward_ = self._vec_normalize_env.get_original_reward()
         else:
             self._last_original_obs, new_obs_, reward_ = self._last_obs, new_obs, reward
-        next_obs = deepcopy(new_obs_)
+        # A Box observation space: observations are arrays, never SB3's dicts of arrays.
+        next_obs = cast(np.ndarray, deepcopy(new_obs_))
         for i, done in enumerate(dones):
             terminal_obs = infos[i].get("terminal_observation")
             if done and terminal_obs is not None:
                 if self._vec_normalize_env is not None:
                     terminal_obs = self._vec_normalize_env.unnormalize_obs(terminal_obs)
-                next_obs[i] = terminal_obs  # type: ignore[index]
-        replay_buffer.add(  # type: ignore[call-arg]
-            self._last_original_obs,  # type: ignore[arg-type]
-            next_obs,  # type: ignore[arg-type]
+                next_obs[i] = terminal_obs
+        cast(PlannerReplayBuffer, replay_buffer).add(  # self.replay_buffer
+            cast(np.ndarray, self._last_original_obs),
+            next_obs,
             buffer_action,
             reward_,
             dones,
@@ -722,7 +735,7 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if groups is None or any(
             not group_list or not opt.state.get(group_list[0].params[0]) or
             opt.state[group_list[0].params[0]].get("exp_avg") is not group_list[0].exp_avgs[0]
-            for opt, group_list in zip((model_opt, pi_opt), groups)
+            for opt, group_list in zip((model_opt, pi_opt), groups, strict=True)
         ):
             groups = self._adam_groups = (adam_groups(model_opt), adam_groups(pi_opt))
         refresh_learning_rates(model_opt, groups[0])
@@ -871,7 +884,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         _write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
 
     @classmethod
-    def load(cls, path, env: GymEnv | str | None = None, **kwargs):  # type: ignore[override]
+    def load(  # type: ignore[override]  # device, custom_objects, ... are keywords only, checked by name
+        cls: type[SelfTDMPCPC2],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | str | None = None,
+        **kwargs: Any,
+    ) -> SelfTDMPCPC2:
         """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
         Keywords other than the constructor's and SB3's ``load`` ones are refused."""
         inits = [klass.__init__ for klass in cls.__mro__ if issubclass(klass, TDMPCPC2) and "__init__" in vars(klass)]
@@ -909,7 +927,9 @@ class TDMPC2(TDMPCPC2):
     """TD-MPC2: :class:`TDMPCPC2` with the policy constraint off (``policy_objective="tdmpc2"``: the Q term
     alone), for side-by-side runs."""
 
-    def __init__(self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs):
+    def __init__(
+        self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs: Any
+    ) -> None:
         objective = kwargs.setdefault("policy_objective", "tdmpc2")
         if resolve_policy_objective(objective) != "tdmpc2":
             raise ValueError(

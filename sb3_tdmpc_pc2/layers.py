@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch as th
 import torch.nn.functional as F
 from torch import nn
 
 from sb3_tdmpc_pc2.math import SimNorm, simnorm
-
 
 # With e = exp(x) and r = 1 / ((e + 1)^2 + 1):  tanh(softplus(x)) = 1 - 2 r,  so  mish(x) = x - 2 x r,
 # and  d mish / dx = 1 - 2 r + 4 x e (e + 1) r^2.  One exp and a few in-place passes; the clamp at 20
@@ -28,7 +28,7 @@ class _MishFunction(th.autograd.Function):
     slower on CPU, and saving the derivative makes the backward a single multiply)."""
 
     @staticmethod
-    def forward(ctx, x: th.Tensor) -> th.Tensor:  # type: ignore[override]
+    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
         e, r = _mish_parts(x)
         out = th.addcmul(x, x, r, value=-2.0)
         derivative = e.add_(e.square()).mul_(r).mul_(r).mul_(x)  # x e (e + 1) r^2
@@ -37,7 +37,7 @@ class _MishFunction(th.autograd.Function):
         return out
 
     @staticmethod
-    def backward(ctx, grad: th.Tensor) -> th.Tensor:  # type: ignore[override]
+    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
         (derivative,) = ctx.saved_tensors
         return grad * derivative
 
@@ -147,7 +147,7 @@ def init_weights(module: nn.Module) -> None:
         if module.bias is not None:
             nn.init.zeros_(module.bias)
     elif isinstance(module, EnsembleMLP):
-        for weight, bias in zip(module.weights, module.biases):
+        for weight, bias in zip(module.weights, module.biases, strict=True):
             nn.init.trunc_normal_(weight, std=0.02)
             nn.init.zeros_(bias)
 
