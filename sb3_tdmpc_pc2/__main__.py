@@ -31,15 +31,24 @@ def main(argv: list[str] | None = None) -> float:
     )
     parser.add_argument("--algo", choices=["tdmpcpc2", "tdmpc2"], default="tdmpcpc2")
     parser.add_argument("--timesteps", type=int, default=3000)
-    parser.add_argument("--model-size", type=int, default=None, choices=[1, 5, 19, 48, 317],
-                        help="world-model size (default: 1, or the preset's)")
+    parser.add_argument(
+        "--model-size",
+        type=int,
+        default=None,
+        choices=[1, 5, 19, 48, 317],
+        help="world-model size (default: 1, or the preset's)",
+    )
     parser.add_argument(
         "--preset", choices=sorted(PRESETS), default=None, help="a named configuration (see presets.py)"
     )
     parser.add_argument("--tiny", action="store_true", help="the 'cpu-demo' preset: a tiny model and planner")
     parser.add_argument("--learning-starts", type=int, default=None, help="seed steps (default max(1000, 5 L))")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads (default: 1 for a preset or --model-size 1, else one per core)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: 1 for a preset or --model-size 1, else one per core)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
     parser.add_argument("--eval-episodes", type=int, default=3)
@@ -55,8 +64,15 @@ def main(argv: list[str] | None = None) -> float:
     if threads is not None:
         th.set_num_threads(threads)
     algo = TDMPCPC2 if args.algo == "tdmpcpc2" else TDMPC2
-    model = algo(args.env, preset=preset, learning_starts=args.learning_starts, seed=args.seed, device=args.device,
-                 verbose=1, **kwargs)
+    model = algo(
+        args.env,
+        preset=preset,
+        learning_starts=args.learning_starts,
+        seed=args.seed,
+        device=args.device,
+        verbose=1,
+        **kwargs,
+    )
     model.learn(args.timesteps, progress_bar=not args.no_progress_bar)
     env = model.get_env()
     assert env is not None  # the env it was made with

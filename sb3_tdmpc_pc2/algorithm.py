@@ -476,8 +476,16 @@ class TDMPCPC2(OffPolicyAlgorithm):
     def _compile_signature(self) -> tuple[Any, ...]:
         """What the compiled graphs depend on: shapes, sizes, settings (not the weights)."""
         return (
-            type(self).__name__, self.observation_space.shape, self.action_space.shape, self.n_envs, self.batch_size,
-            self.policy.size, self.planner_config, self.policy_objective, self.num_bins, str(self.device),
+            type(self).__name__,
+            self.observation_space.shape,
+            self.action_space.shape,
+            self.n_envs,
+            self.batch_size,
+            self.policy.size,
+            self.planner_config,
+            self.policy_objective,
+            self.num_bins,
+            str(self.device),
         )
 
     def _reset_rollout_state(self) -> None:
@@ -653,8 +661,14 @@ class TDMPCPC2(OffPolicyAlgorithm):
         self._update_learning_rate([self.policy.model_optimizer, self.policy.pi_optimizer])
         progress = None
         if burst:
-            progress = BurstProgress(gradient_steps, self.logger, self.num_timesteps, self._n_updates, self.verbose,
-                                     progress_bar=getattr(self, "_show_progress_bar", False))
+            progress = BurstProgress(
+                gradient_steps,
+                self.logger,
+                self.num_timesteps,
+                self._n_updates,
+                self.verbose,
+                progress_bar=getattr(self, "_show_progress_bar", False),
+            )
         sums = self._train_sums
         for done in range(1, gradient_steps + 1):
             for key, value in self._update(batch_size).items():
@@ -705,8 +719,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
 
     def _world_model_loss_args(self, data: TrajectorySamples) -> tuple[Any, ...]:
         return (
-            data.observations, data.actions, data.rewards, data.terminated, self.gamma,
-            self.rho, self.consistency_coef, self.reward_coef, self.value_coef,
+            data.observations,
+            data.actions,
+            data.rewards,
+            data.terminated,
+            self.gamma,
+            self.rho,
+            self.consistency_coef,
+            self.reward_coef,
+            self.value_coef,
         )
 
     @staticmethod
@@ -733,8 +754,9 @@ class TDMPCPC2(OffPolicyAlgorithm):
         model_opt, pi_opt = self.policy.model_optimizer, self.policy.pi_optimizer
         groups = self._adam_groups
         if groups is None or any(
-            not group_list or not opt.state.get(group_list[0].params[0]) or
-            opt.state[group_list[0].params[0]].get("exp_avg") is not group_list[0].exp_avgs[0]
+            not group_list
+            or not opt.state.get(group_list[0].params[0])
+            or opt.state[group_list[0].params[0]].get("exp_avg") is not group_list[0].exp_avgs[0]
             for opt, group_list in zip((model_opt, pi_opt), groups, strict=True)
         ):
             groups = self._adam_groups = (adam_groups(model_opt), adam_groups(pi_opt))
@@ -748,8 +770,18 @@ class TDMPCPC2(OffPolicyAlgorithm):
         """What the compiled :meth:`_fused_update` assumes besides tensor values (see ``maybe_compile``)."""
         world_model = self.policy.world_model
         hyperparameters = (
-            self.gamma, self.rho, self.consistency_coef, self.reward_coef, self.value_coef, self.grad_clip_norm,
-            self.tau, self.policy_objective, self.entropy_coef, self.prior_coef, self.scale_threshold, self.min_std,
+            self.gamma,
+            self.rho,
+            self.consistency_coef,
+            self.reward_coef,
+            self.value_coef,
+            self.grad_clip_norm,
+            self.tau,
+            self.policy_objective,
+            self.entropy_coef,
+            self.prior_coef,
+            self.scale_threshold,
+            self.min_std,
             self.awac_lambda,
         )
         modes = (world_model.training, world_model.q_ensemble.training, world_model.target_q_ensemble.training)
@@ -789,8 +821,15 @@ class TDMPCPC2(OffPolicyAlgorithm):
         world_model, scale, objective = self.policy.world_model, self.policy.scale, self.policy_objective
         if objective == "tdmpcpc2":
             return loss_fn(
-                world_model, latents, data.plan_mean, data.plan_std, scale, rho=self.rho,
-                entropy_coef=self.entropy_coef, prior_coef=self.prior_coef, scale_threshold=self.scale_threshold,
+                world_model,
+                latents,
+                data.plan_mean,
+                data.plan_std,
+                scale,
+                rho=self.rho,
+                entropy_coef=self.entropy_coef,
+                prior_coef=self.prior_coef,
+                scale_threshold=self.scale_threshold,
                 min_std=self.min_std,
             )
         if objective == "tdmpc2":
@@ -798,13 +837,24 @@ class TDMPCPC2(OffPolicyAlgorithm):
         if objective in ("tdmpc_bc", "tdmpc_bc_mean"):
             targets = data.actions if objective == "tdmpc_bc" else data.plan_mean
             return loss_fn(
-                world_model, latents, targets, scale, rho=self.rho, entropy_coef=self.entropy_coef,
+                world_model,
+                latents,
+                targets,
+                scale,
+                rho=self.rho,
+                entropy_coef=self.entropy_coef,
                 prior_coef=self.prior_coef,
             )
         if objective == "bc":
             return loss_fn(
-                world_model, latents, data.plan_mean, data.plan_std, scale, self.policy.log_prob_scale,
-                rho=self.rho, min_std=self.min_std,
+                world_model,
+                latents,
+                data.plan_mean,
+                data.plan_std,
+                scale,
+                self.policy.log_prob_scale,
+                rho=self.rho,
+                min_std=self.min_std,
             )
         return loss_fn(world_model, latents, data.actions, scale, rho=self.rho, awac_lambda=self.awac_lambda)
 
@@ -893,8 +943,12 @@ class TDMPCPC2(OffPolicyAlgorithm):
         """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
         Keywords other than the constructor's and SB3's ``load`` ones are refused."""
         inits = [klass.__init__ for klass in cls.__mro__ if issubclass(klass, TDMPCPC2) and "__init__" in vars(klass)]
-        valid = {*(name for init in inits for name in keyword_names(init)), "custom_objects", "print_system_info",
-                 "force_reset"}
+        valid = {
+            *(name for init in inits for name in keyword_names(init)),
+            "custom_objects",
+            "print_system_info",
+            "force_reset",
+        }
         if unknown := [key for key in kwargs if key not in valid]:
             raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
         env = maybe_make_env(env, kwargs.get("verbose", 0)) if isinstance(env, str) else env

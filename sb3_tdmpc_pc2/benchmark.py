@@ -184,8 +184,14 @@ def time_with_probe(fn: Callable[[], Any], probe: MatmulProbe, repeats: int, war
 
 
 def _build(
-    obs_dim: int, action_dim: int, model_size: int | None, device: th.device, batch_size: int | None,
-    compile: bool = False, buffer_size: int = 4096, **kwargs: Any,
+    obs_dim: int,
+    action_dim: int,
+    model_size: int | None,
+    device: th.device,
+    batch_size: int | None,
+    compile: bool = False,
+    buffer_size: int = 4096,
+    **kwargs: Any,
 ) -> TDMPCPC2:
     """A model on :class:`SyntheticEnv`; ``model_size``/``batch_size`` ``None``: left to ``kwargs`` (a preset)."""
     env = SyntheticEnv(obs_dim, action_dim)
@@ -193,8 +199,14 @@ def _build(
     sizes = {"model_size": model_size, "batch_size": batch_size}
     kwargs.update({key: value for key, value in sizes.items() if value is not None})
     return TDMPCPC2(
-        env, buffer_size=buffer_size, learning_starts=0, discount=0.99, device=device, seed=0,
-        policy_kwargs=policy_kwargs, **kwargs,
+        env,
+        buffer_size=buffer_size,
+        learning_starts=0,
+        discount=0.99,
+        device=device,
+        seed=0,
+        policy_kwargs=policy_kwargs,
+        **kwargs,
     )
 
 
@@ -208,8 +220,16 @@ def _fill(buffer: PlannerReplayBuffer, steps: int, seed: int = 0) -> None:
         action = rng.uniform(-1, 1, (1, action_dim)).astype(np.float32)
         done = np.array([(t + 1) % 1000 == 0])
         infos = [{"TimeLimit.truncated": bool(done[0])}]
-        buffer.add(obs, next_obs, action, rng.standard_normal(1).astype(np.float32), done, infos,
-                   plan_mean=np.clip(action + 0.1, -1, 1), plan_std=np.full_like(action, 0.5))
+        buffer.add(
+            obs,
+            next_obs,
+            action,
+            rng.standard_normal(1).astype(np.float32),
+            done,
+            infos,
+            plan_mean=np.clip(action + 0.1, -1, 1),
+            plan_std=np.full_like(action, 0.5),
+        )
         obs = next_obs
 
 
@@ -237,8 +257,17 @@ def _planning_call(policy: TDMPCPolicy, obs: th.Tensor, warm: th.Tensor, determi
 
 
 def bench_config(
-    model_size: int | None, obs_dim: int, action_dim: int, n_envs_list: Sequence[int], device: th.device,
-    probe: MatmulProbe, repeats: int, warmup: int, batch_size: int | None, compile: bool = False, **kwargs: Any,
+    model_size: int | None,
+    obs_dim: int,
+    action_dim: int,
+    n_envs_list: Sequence[int],
+    device: th.device,
+    probe: MatmulProbe,
+    repeats: int,
+    warmup: int,
+    batch_size: int | None,
+    compile: bool = False,
+    **kwargs: Any,
 ) -> dict[str, float]:
     """Plan and update latency of one (size, dims) configuration, with FLOPs and both ratios.
 
@@ -288,10 +317,19 @@ def cpu_small_settings(model: TDMPCPC2) -> dict[str, Any]:
     """The sizes of ``model`` in the reference agent's terms
     (:func:`~sb3_tdmpc_pc2.reference_agent.reference_config`)."""
     size, config = model.policy.size, model.planner_config
-    return dict(latent_dim=size.latent_dim, mlp_dim=size.mlp_dim, enc_dim=size.enc_dim,
-                num_enc_layers=size.num_enc_layers, num_q=size.num_q, batch_size=model.batch_size,
-                horizon=config.horizon, iterations=config.iterations, num_samples=config.num_samples,
-                num_elites=config.num_elites, num_pi_trajs=config.num_pi_trajs)
+    return dict(
+        latent_dim=size.latent_dim,
+        mlp_dim=size.mlp_dim,
+        enc_dim=size.enc_dim,
+        num_enc_layers=size.num_enc_layers,
+        num_q=size.num_q,
+        batch_size=model.batch_size,
+        horizon=config.horizon,
+        iterations=config.iterations,
+        num_samples=config.num_samples,
+        num_elites=config.num_elites,
+        num_pi_trajs=config.num_pi_trajs,
+    )
 
 
 @contextlib.contextmanager
@@ -306,8 +344,14 @@ def torch_threads(n: int) -> Iterator[None]:
 
 
 def bench_cpu_small(
-    dims: tuple[int, int], device: th.device, probe: MatmulProbe, repeats: int, warmup: int, learn_steps: int,
-    reference_path: str | None = None, modes: Sequence[bool] = (False, True),
+    dims: tuple[int, int],
+    device: th.device,
+    probe: MatmulProbe,
+    repeats: int,
+    warmup: int,
+    learn_steps: int,
+    reference_path: str | None = None,
+    modes: Sequence[bool] = (False, True),
 ) -> dict[str, float]:
     """The cpu_small configuration at one thread: our plan and update (eager and compiled) and, with
     ``reference_path``, the reference agent's plan and update at the same configuration, timed in the same
@@ -392,6 +436,7 @@ class _StepClock(BaseCallback):
                 _sync(self.device)
                 into.append(time.perf_counter() - start)
                 return result
+
             return wrapper
 
         # Timed for this run: instance attributes in place of the methods.
@@ -422,8 +467,14 @@ class _StepClock(BaseCallback):
 
 
 def bench_learn(
-    model_size: int | None, steps: int, device: th.device, seed_steps: int = 300, warmup: int = 3,
-    compile: bool = False, env: str = LEARN_ENV, **kwargs: Any,
+    model_size: int | None,
+    steps: int,
+    device: th.device,
+    seed_steps: int = 300,
+    warmup: int = 3,
+    compile: bool = False,
+    env: str = LEARN_ENV,
+    **kwargs: Any,
 ) -> dict[str, float]:
     """Env steps/s of ``learn`` on ``cartpole-swingup`` while planning and updating (UTD 1), set
     against the plan and update calls of the same steps.
@@ -443,8 +494,16 @@ def bench_learn(
     if model_size is not None:
         kwargs["model_size"] = model_size
     buffer_size = 2 * seed_steps + warmup + steps + 1000
-    model = TDMPCPC2(env, learning_starts=seed_steps, pretrain_steps=2, buffer_size=buffer_size,
-                     device=device, seed=0, policy_kwargs=policy_kwargs, **kwargs)
+    model = TDMPCPC2(
+        env,
+        learning_starts=seed_steps,
+        pretrain_steps=2,
+        buffer_size=buffer_size,
+        device=device,
+        seed=0,
+        policy_kwargs=policy_kwargs,
+        **kwargs,
+    )
     seed_steps = max(seed_steps, model.horizon + model.batch_size + 10)
     if seed_steps + warmup + steps >= model.buffer_size:
         raise ValueError(f"bench_learn: seed_steps={seed_steps} too large for the buffer; lower batch_size")
@@ -460,8 +519,15 @@ def compile_seconds(
     """Seconds of the first (compiling) plan and update of a fresh process whose Inductor caches live
     in ``cache_dir``: a cold cache when the folder is new, a warm one when a process filled it before."""
     env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache_dir}
-    command = [sys.executable, "-m", "sb3_tdmpc_pc2.benchmark", "--compile-time-child",
-               f"{model_size}:{obs_dim}x{action_dim}", "--threads", str(threads)]
+    command = [
+        sys.executable,
+        "-m",
+        "sb3_tdmpc_pc2.benchmark",
+        "--compile-time-child",
+        f"{model_size}:{obs_dim}x{action_dim}",
+        "--threads",
+        str(threads),
+    ]
     result = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
 
@@ -487,8 +553,15 @@ def learn_peak_rss_mb(
 ) -> dict[str, float]:
     """Peak RSS of a fresh process that runs ``learn`` (planning and updates) with a full replay buffer
     of ``buffer_steps`` synthetic transitions."""
-    command = [sys.executable, "-m", "sb3_tdmpc_pc2.benchmark", "--memory-child",
-               f"{model_size}:{obs_dim}x{action_dim}:{buffer_steps}", "--threads", str(threads)]
+    command = [
+        sys.executable,
+        "-m",
+        "sb3_tdmpc_pc2.benchmark",
+        "--memory-child",
+        f"{model_size}:{obs_dim}x{action_dim}:{buffer_steps}",
+        "--threads",
+        str(threads),
+    ]
     result = subprocess.run(command, capture_output=True, text=True, check=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
 
@@ -561,22 +634,49 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     parser.add_argument("--learn-steps", type=int, default=30, help="timed learn steps after the seed phase")
     parser.add_argument("--skip-learn", action="store_true", help="skip the learn steps/s figures")
-    parser.add_argument("--compile", choices=["off", "on", "both"], default=None,
-                        help="measure eager, compiled (policy_kwargs compile=True) or both (default; off with --quick)")
-    parser.add_argument("--compile-time", nargs="*", default=None, metavar="SIZE:OBSxACT",
-                        help="cold- and warm-cache compile time of these configs in fresh processes; SIZE may be "
-                             "cpu_small (default: cpu_small:5x1 1:151x61 5:151x61; give none to skip)")
-    parser.add_argument("--memory", default=None, metavar="SIZE:OBSxACT:STEPS",
-                        help="peak RSS of a learn with a full buffer of STEPS synthetic steps (default "
-                             "5:151x61:1000000, none with --quick; '' to skip)")
-    parser.add_argument("--cpu-small", type=_dims, nargs="*", default=None, metavar="OBSxACT",
-                        help="the cpu_small configuration at one thread for these dims: plan, update, the reference "
-                             "agent beside them (--reference-path) and learn steps/s (default 5x1 151x61; none with "
-                             "--quick; give none to skip)")
-    parser.add_argument("--reference-path", default=None, metavar="DIR",
-                        help="a checkout of the reference agent (DarthUtopian/tdmpc_square_public) to time beside ours")
-    parser.add_argument("--cpu-small-learn-steps", type=int, default=300,
-                        help="timed learn steps of the cpu_small rows after the seed phase (0 skips them)")
+    parser.add_argument(
+        "--compile",
+        choices=["off", "on", "both"],
+        default=None,
+        help="measure eager, compiled (policy_kwargs compile=True) or both (default; off with --quick)",
+    )
+    parser.add_argument(
+        "--compile-time",
+        nargs="*",
+        default=None,
+        metavar="SIZE:OBSxACT",
+        help="cold- and warm-cache compile time of these configs in fresh processes; SIZE may be "
+        "cpu_small (default: cpu_small:5x1 1:151x61 5:151x61; give none to skip)",
+    )
+    parser.add_argument(
+        "--memory",
+        default=None,
+        metavar="SIZE:OBSxACT:STEPS",
+        help="peak RSS of a learn with a full buffer of STEPS synthetic steps (default "
+        "5:151x61:1000000, none with --quick; '' to skip)",
+    )
+    parser.add_argument(
+        "--cpu-small",
+        type=_dims,
+        nargs="*",
+        default=None,
+        metavar="OBSxACT",
+        help="the cpu_small configuration at one thread for these dims: plan, update, the reference "
+        "agent beside them (--reference-path) and learn steps/s (default 5x1 151x61; none with "
+        "--quick; give none to skip)",
+    )
+    parser.add_argument(
+        "--reference-path",
+        default=None,
+        metavar="DIR",
+        help="a checkout of the reference agent (DarthUtopian/tdmpc_square_public) to time beside ours",
+    )
+    parser.add_argument(
+        "--cpu-small-learn-steps",
+        type=int,
+        default=300,
+        help="timed learn steps of the cpu_small rows after the seed phase (0 skips them)",
+    )
     parser.add_argument("--compile-time-child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", help="1 repeat, no warm-up (smoke test; figures are rough)")
@@ -617,16 +717,28 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for obs_dim, action_dim in args.dims:
             for compiled in modes:
                 key = f"{size}M_{obs_dim}x{action_dim}" + ("_compiled" if compiled else "")
-                figures = bench_config(size, obs_dim, action_dim, args.n_envs, device, probe, args.repeats,
-                                       args.warmup, args.batch_size, compile=compiled)
+                figures = bench_config(
+                    size,
+                    obs_dim,
+                    action_dim,
+                    args.n_envs,
+                    device,
+                    probe,
+                    args.repeats,
+                    args.warmup,
+                    args.batch_size,
+                    compile=compiled,
+                )
                 configs[key] = figures
                 plans = "  ".join(
                     f"plan n{n}: {figures[f'plan_ms_n{n}']:.1f} ms ({figures[f'plan_ratio_n{n}']:.2f}x, "
                     f"layers {figures[f'plan_layer_ratio_n{n}']:.2f}x)"
                     for n in args.n_envs
                 )
-                print(f"{key:>21}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x, "
-                      f"layers {figures['update_layer_ratio']:.2f}x; CPU share {figures['update_cpu_share']:.2f})")
+                print(
+                    f"{key:>21}  {plans}  update: {figures['update_ms']:.1f} ms ({figures['update_ratio']:.2f}x, "
+                    f"layers {figures['update_layer_ratio']:.2f}x; CPU share {figures['update_cpu_share']:.2f})"
+                )
     learn: dict[str, dict[str, float]] = {}
     if not args.skip_learn:  # the CPU demo preset's plan and update too, for its learn figure
         for compiled in modes:
@@ -643,17 +755,32 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if reference is not None:  # the isolated plan + update of the cartpole dims, for comparison
                     entry["isolated_plan_update_ms"] = reference["plan_ms_n1"] + reference["update_ms"]
                 learn[key] = entry
-                print(f"learn {key}: {entry['steps_per_s']:.2f} env steps/s, plan {entry['plan_ms']:.1f} ms + update "
-                      f"{entry['update_ms']:.1f} ms per step: {entry['fraction_of_bound']:.2f} of 1/(plan + update), "
-                      f"{entry['plan_update_share']:.2f} of the time in them")
+                print(
+                    f"learn {key}: {entry['steps_per_s']:.2f} env steps/s, plan {entry['plan_ms']:.1f} ms + update "
+                    f"{entry['update_ms']:.1f} ms per step: {entry['fraction_of_bound']:.2f} of 1/(plan + update), "
+                    f"{entry['plan_update_share']:.2f} of the time in them"
+                )
     cpu_small: dict[str, dict[str, float]] = {}
     for obs_dim, action_dim in args.cpu_small:
         key = f"{obs_dim}x{action_dim}"
-        entry = cpu_small[key] = bench_cpu_small((obs_dim, action_dim), device, probe, args.repeats, args.warmup,
-                                                  args.cpu_small_learn_steps, args.reference_path)
-        line = ", ".join(f"{name} {value:.2f}" for name, value in entry.items()
-                         if name.endswith("_ms_eager") or name.endswith("_ms_compiled") or name.startswith("reference")
-                         or name.startswith("speedup") or name in ("learn_steps_per_s", "learn_fraction_of_bound"))
+        entry = cpu_small[key] = bench_cpu_small(
+            (obs_dim, action_dim),
+            device,
+            probe,
+            args.repeats,
+            args.warmup,
+            args.cpu_small_learn_steps,
+            args.reference_path,
+        )
+        line = ", ".join(
+            f"{name} {value:.2f}"
+            for name, value in entry.items()
+            if name.endswith("_ms_eager")
+            or name.endswith("_ms_compiled")
+            or name.startswith("reference")
+            or name.startswith("speedup")
+            or name in ("learn_steps_per_s", "learn_fraction_of_bound")
+        )
         print(f"cpu_small {key} (1 thread): {line}")
     compile_times: dict[str, dict[str, float]] = {}
     for spec in args.compile_time:
@@ -668,14 +795,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "warm_plan_s": warm["plan_s"],
             "warm_update_s": warm["update_s"],
         }
-        print(f"compile {size}M {dims}: cold plan {cold['plan_s']:.1f} s, update {cold['update_s']:.1f} s; "
-              f"warm plan {warm['plan_s']:.1f} s, update {warm['update_s']:.1f} s")
+        print(
+            f"compile {size}M {dims}: cold plan {cold['plan_s']:.1f} s, update {cold['update_s']:.1f} s; "
+            f"warm plan {warm['plan_s']:.1f} s, update {warm['update_s']:.1f} s"
+        )
     memory: dict[str, float] = {}
     if args.memory:
         size, dims, steps = args.memory.split(":")
         memory = {"config": args.memory, **learn_peak_rss_mb(int(size), *_dims(dims), int(steps), th.get_num_threads())}
-        print(f"learn with a full {steps}-step {dims} buffer at {size}M: peak RSS {memory['peak_rss_mb']:.0f} MB "
-              f"(buffer {memory['buffer_gb']:.3f} GB)")
+        print(
+            f"learn with a full {steps}-step {dims} buffer at {size}M: peak RSS {memory['peak_rss_mb']:.0f} MB "
+            f"(buffer {memory['buffer_gb']:.3f} GB)"
+        )
     buffers = {f"{o}x{a}": buffer_bytes_per_step(o, a) for o, a in args.dims}
     for dims, nbytes in buffers.items():
         within = "within" if nbytes * 1e6 <= BUFFER_LIMIT_BYTES else "OVER"
@@ -724,38 +855,59 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
     """The generated part of the BENCHMARKS.md section (between the markers)."""
     configs = results["configs"].values()
     n_envs = sorted({int(k.rsplit("_n", 1)[1]) for c in configs for k in c if k.startswith("plan_ms_n")})
-    head = ["config", *[f"plan n={n} ms/call (ms/action)" for n in n_envs],
-            *[f"plan n={n} ratio (best run; layer shapes)" for n in n_envs],
-            "update ms", "update ratio (best run; layer shapes)", "plan GFLOP (n=1)", "update GFLOP",
-            f"CPU share (plan {', '.join(f'n={n}' for n in n_envs)}; update)"]
+    head = [
+        "config",
+        *[f"plan n={n} ms/call (ms/action)" for n in n_envs],
+        *[f"plan n={n} ratio (best run; layer shapes)" for n in n_envs],
+        "update ms",
+        "update ratio (best run; layer shapes)",
+        "plan GFLOP (n=1)",
+        "update GFLOP",
+        f"CPU share (plan {', '.join(f'n={n}' for n in n_envs)}; update)",
+    ]
     rows = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
     for key, c in results["configs"].items():
         cells = [f"`{key}`"]
-        cells += [f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" if f"plan_ms_n{n}" in c else "–"
-                  for n in n_envs]
+        cells += [
+            f"{c[f'plan_ms_n{n}']:.0f} ({c[f'plan_ms_per_action_n{n}']:.0f})" if f"plan_ms_n{n}" in c else "–"
+            for n in n_envs
+        ]
         cells += [
             f"{c[f'plan_ratio_n{n}']:.2f}× ({c[f'plan_ratio_best_n{n}']:.2f}×; {c[f'plan_layer_ratio_n{n}']:.2f}×)"
             if f"plan_ms_n{n}" in c
             else "–"
             for n in n_envs
         ]
-        cells += [f"{c['update_ms']:.0f}",
-                  f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×; {c['update_layer_ratio']:.2f}×)"]
+        cells += [
+            f"{c['update_ms']:.0f}",
+            f"{c['update_ratio']:.2f}× ({c['update_ratio_best']:.2f}×; {c['update_layer_ratio']:.2f}×)",
+        ]
         shares = ", ".join(f"{c[f'plan_cpu_share_n{n}']:.2f}" if f"plan_ms_n{n}" in c else "–" for n in n_envs)
         cells += [f"{c['plan_gflop']:.1f}", f"{c['update_gflop']:.1f}", f"{shares}; {c['update_cpu_share']:.2f}"]
         rows.append("| " + " | ".join(cells) + " |")
     load = results["load_average"]
     lines = [
-        "Command:", "", "```bash", command, "```", "",
+        "Command:",
+        "",
+        "```bash",
+        command,
+        "```",
+        "",
         f"Machine: {results['machine']}; device `{results['device']}`, torch {results['torch']}, "
         f"{results['threads']} threads; load average {load[0]:.2f} before, {load[3]:.2f} after; "
         f"medians of {results['repeats']} runs. Dense fp32 matmul throughput "
         f"{results['matmul_gflops']:.0f} GFLOP/s at the start (median of all probes "
-        f"{results['matmul_gflops_run_median']:.0f} GFLOP/s).", "", *rows, "",
+        f"{results['matmul_gflops_run_median']:.0f} GFLOP/s).",
+        "",
+        *rows,
+        "",
     ]
     if results["learn"]:
-        lines += ["| `learn` (cartpole-swingup) | env steps/s | plan + update ms per step (isolated, above) "
-                  "| 1 / (plan + update) | fraction | time in plan + update |", "|---|---:|---:|---:|---:|---:|"]
+        lines += [
+            "| `learn` (cartpole-swingup) | env steps/s | plan + update ms per step (isolated, above) "
+            "| 1 / (plan + update) | fraction | time in plan + update |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
         for key, e in results["learn"].items():
             isolated = e.get("isolated_plan_update_ms")
             isolated_text = "" if isolated is None else f" ({isolated:.0f})"
@@ -768,31 +920,46 @@ def markdown_section(results: dict[str, Any], command: str) -> str:
     if small:
         lines += cpu_small_rows(small)
     for key, t in results["compile_seconds"].items():
-        lines.append(f"- compile time `{key}` (first plan; first update): cold cache {t['cold_plan_s']:.0f} s; "
-                     f"{t['cold_update_s']:.0f} s, warm cache {t['warm_plan_s']:.0f} s; {t['warm_update_s']:.0f} s")
+        lines.append(
+            f"- compile time `{key}` (first plan; first update): cold cache {t['cold_plan_s']:.0f} s; "
+            f"{t['cold_update_s']:.0f} s, warm cache {t['warm_plan_s']:.0f} s; {t['warm_update_s']:.0f} s"
+        )
     memory = results.get("learn_memory") or {}
     if memory:
-        lines.append(f"- peak RSS of `learn` with a full buffer (`{memory['config']}`: size, dims, steps): "
-                     f"{memory['peak_rss_mb']:.0f} MB, of which the buffer {memory['buffer_gb']:.3f} GB "
-                     f"({memory['buffer_bytes_per_step']:.0f} bytes per step)")
+        lines.append(
+            f"- peak RSS of `learn` with a full buffer (`{memory['config']}`: size, dims, steps): "
+            f"{memory['peak_rss_mb']:.0f} MB, of which the buffer {memory['buffer_gb']:.3f} GB "
+            f"({memory['buffer_bytes_per_step']:.0f} bytes per step)"
+        )
     for dims, nbytes in results["buffer_bytes_per_step"].items():
         within = "within" if nbytes * 1e6 <= BUFFER_LIMIT_BYTES else "over"
-        lines.append(f"- replay buffer {dims}: {nbytes:.0f} bytes per stored step, {nbytes * 1e6 / 1e9:.3f} GB per 1M "
-                     f"steps ({within} the paper's 1.4 GB)")
+        lines.append(
+            f"- replay buffer {dims}: {nbytes:.0f} bytes per stored step, {nbytes * 1e6 / 1e9:.3f} GB per 1M "
+            f"steps ({within} the paper's 1.4 GB)"
+        )
     lines.append(f"- peak RSS of the benchmark process: {results['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)
 
 
 def cpu_small_rows(small: dict[str, dict[str, float]]) -> list[str]:
     """The markdown table of the cpu_small rows (ours, the reference, the speed-up; learn steps/s)."""
-    lines = ["| cpu_small, 1 thread | plan ms | update ms | reference plan ms | reference update ms "
-             "| speed-up of plan + update |", "|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| cpu_small, 1 thread | plan ms | update ms | reference plan ms | reference update ms "
+        "| speed-up of plan + update |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for dims, e in small.items():
         for mode in (m for m in ("compiled", "eager") if f"plan_ms_{m}" in e):
-            reference = [f"{e['reference_plan_ms']:.1f}", f"{e['reference_update_ms']:.1f}",
-                         f"{e[f'speedup_{mode}']:.1f}×"] if "reference_plan_ms" in e else ["–", "–", "–"]
-            lines.append(f"| `{dims}` {mode} | {e[f'plan_ms_{mode}']:.2f} | {e[f'update_ms_{mode}']:.2f} | "
-                         + " | ".join(reference) + " |")
+            reference = (
+                [f"{e['reference_plan_ms']:.1f}", f"{e['reference_update_ms']:.1f}", f"{e[f'speedup_{mode}']:.1f}×"]
+                if "reference_plan_ms" in e
+                else ["–", "–", "–"]
+            )
+            lines.append(
+                f"| `{dims}` {mode} | {e[f'plan_ms_{mode}']:.2f} | {e[f'update_ms_{mode}']:.2f} | "
+                + " | ".join(reference)
+                + " |"
+            )
     lines += [
         "",
         "| cpu_small `learn`, 1 thread, compiled | env steps/s | plan + update ms per step | 1 / (plan + update) "

@@ -223,7 +223,7 @@ class PlannerReplayBuffer(ReplayBuffer):
     ) -> TrajectorySamples:
         horizon = self.horizon
         start = self.pos if self.full else 0
-        steps = ((start + age[None, :] + np.arange(horizon + 1)[:, None]) % self.buffer_size)  # (H + 1, B)
+        steps = (start + age[None, :] + np.arange(horizon + 1)[:, None]) % self.buffer_size  # (H + 1, B)
         obs = self.observations[steps, env_idx]  # (H + 1, B, obs_dim), a copy
         last = steps[horizon - 1]
         for b in np.flatnonzero(self.dones[last, env_idx]):

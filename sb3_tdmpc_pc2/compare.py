@@ -118,8 +118,11 @@ def dump_replay_buffer(buffer: Any, file: Any) -> None:
     """
     compact = copy.copy(buffer)
     if not buffer.full:
-        cut = [key for key, value in vars(buffer).items()
-               if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size]
+        cut = [
+            key
+            for key, value in vars(buffer).items()
+            if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size
+        ]
         for key in cut:
             setattr(compact, key, getattr(buffer, key)[: buffer.pos])
         compact._cut_arrays = cut
@@ -211,8 +214,14 @@ def run(spec: RunSpec) -> None:
     info["attempts"].append(attempt)
     # SB3's logger to stdout (the run's stdout.log): the rollout/ and train/ metrics, and eval/ at evaluations.
     model.set_logger(configure(str(run_dir), ["stdout"]))
-    progress = {"attempt": len(info["attempts"]), "start_step": start, "started": began, "timesteps": spec.timesteps,
-                "steps": start, "time": began}
+    progress = {
+        "attempt": len(info["attempts"]),
+        "start_step": start,
+        "started": began,
+        "timesteps": spec.timesteps,
+        "steps": start,
+        "time": began,
+    }
     _atomic_write(run_dir / PROGRESS_FILE, lambda file: file.write(json.dumps(progress).encode()))
 
     def save_info(steps: int, done: bool = False) -> None:
@@ -318,8 +327,13 @@ def _execute(run_dir: str) -> str:
     """One attempt of a run, in a fresh Python process; raises if the process does not succeed."""
     threads = json.loads((Path(run_dir) / "spec.json").read_text()).get("threads", 1)
     python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "PYTHONPATH": python_path, "PYTHONUNBUFFERED": "1",
-           NODE_VARIABLE: _node_name()}
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": str(threads),
+        "PYTHONPATH": python_path,
+        "PYTHONUNBUFFERED": "1",
+        NODE_VARIABLE: _node_name(),
+    }
     with open(Path(run_dir) / "stdout.log", "a") as log:
         code = subprocess.run(
             [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir],
@@ -413,14 +427,18 @@ class ProgressReporter:
                 continue
             seen["step"] = step
             left = f", about {_duration(max(total - step, 0) / rate)} left" if rate and step < total else ""
-            self.write(f"compare: {label}: {step}/{total} steps ({100 * step // max(total, 1)} %), "
-                       f"eval return {mean_reward:.1f}{left}")
+            self.write(
+                f"compare: {label}: {step}/{total} steps ({100 * step // max(total, 1)} %), "
+                f"eval return {mean_reward:.1f}{left}"
+            )
         info = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").exists() else {}
         if info.get("done"):
             seen["done"] = True
             seconds = sum(attempt["seconds"] for attempt in info["attempts"])
-            self.write(f"compare: {label}: done, {info['steps']} steps in {_duration(seconds)} "
-                       f"({len(info['attempts'])} attempt{'s' if len(info['attempts']) > 1 else ''})")
+            self.write(
+                f"compare: {label}: done, {info['steps']} steps in {_duration(seconds)} "
+                f"({len(info['attempts'])} attempt{'s' if len(info['attempts']) > 1 else ''})"
+            )
 
 
 def _duration(seconds: float) -> str:
@@ -449,18 +467,28 @@ def run_grid(
     :param threads: threads of each run's process; a Ray task reserves as many CPUs, and the local pool
         runs ``num_cpus // threads`` runs at once
     """
-    where = ("a local process pool" if backend == "local" else
-             f"the Ray cluster at {address}" if address is not None else "a local Ray instance")
-    print(f"compare: {len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''} on {where}; a line per evaluation "
-          "below, each run's training log in runs/NAME/seed_S/stdout.log", flush=True)
+    where = (
+        "a local process pool"
+        if backend == "local"
+        else f"the Ray cluster at {address}"
+        if address is not None
+        else "a local Ray instance"
+    )
+    print(
+        f"compare: {len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''} on {where}; a line per evaluation "
+        "below, each run's training log in runs/NAME/seed_S/stdout.log",
+        flush=True,
+    )
     with ProgressReporter(run_dirs):
         _run_grid(run_dirs, backend, address, num_cpus, max_retries, threads)
 
 
-def _run_grid(run_dirs: Sequence[str], backend: str, address: str | None, num_cpus: int | None, max_retries: int,
-              threads: int) -> None:
+def _run_grid(
+    run_dirs: Sequence[str], backend: str, address: str | None, num_cpus: int | None, max_retries: int, threads: int
+) -> None:
     """The body of :func:`run_grid`, without the progress lines."""
     if backend == "local":
+
         def with_retries(run_dir: str) -> str:
             for attempt in range(max_retries + 1):
                 try:
@@ -553,7 +581,11 @@ def load_reference(reference: Path, env: str) -> dict[str, Any]:
 
 
 def report(
-    out: Path, env: str, results: dict[str, dict[str, np.ndarray]], reps: int, reference: Path | None = None,
+    out: Path,
+    env: str,
+    results: dict[str, dict[str, np.ndarray]],
+    reps: int,
+    reference: Path | None = None,
     report_steps: Sequence[int] = (),
 ) -> str:
     """Write ``learning_curves.png``, ``value_bias.png`` and ``results.md``; return the Markdown.
@@ -583,8 +615,14 @@ def report(
                     ax.fill_between(curve.index, curve["min"], curve["max"], alpha=0.1)
                 else:  # a few published points: markers with the seeds' range, no line implied between them
                     spread = [curve["mean"] - curve["min"], curve["max"] - curve["mean"]]
-                    ax.errorbar(curve.index, curve["mean"], yerr=spread, fmt="D", capsize=4,
-                                label=f"{name} (published, mean and range)")
+                    ax.errorbar(
+                        curve.index,
+                        curve["mean"],
+                        yerr=spread,
+                        fmt="D",
+                        capsize=4,
+                        label=f"{name} (published, mean and range)",
+                    )
         ax.set(title=f"{env}: {stat.upper() if stat == 'iqm' else 'mean'} return, 95% CI", xlabel="environment steps")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("episode return")
@@ -637,8 +675,11 @@ def report(
         lines += steps_table(
             results, estimates, bias, report_steps, load_reference(reference, env) if reference else {}
         )
-    overshoots = [f"{algo} ran {data['steps_run'].max()} steps for --timesteps {data['steps_requested'].max()}"
-                  for algo, data in results.items() if (data["steps_run"] > data["steps_requested"]).any()]
+    overshoots = [
+        f"{algo} ran {data['steps_run'].max()} steps for --timesteps {data['steps_requested'].max()}"
+        for algo, data in results.items()
+        if (data["steps_run"] > data["steps_requested"]).any()
+    ]
     if overshoots:
         lines += ["", f"Steps are those run: {'; '.join(overshoots)} (it stops only at the end of a rollout)."]
     text = "\n".join(lines) + "\n"
@@ -647,12 +688,20 @@ def report(
 
 
 def steps_table(
-    results: dict[str, dict[str, np.ndarray]], estimates: dict[str, Estimates], bias: dict[str, Estimates],
-    steps: Sequence[int], published: dict[str, Any],
+    results: dict[str, dict[str, np.ndarray]],
+    estimates: dict[str, Estimates],
+    bias: dict[str, Estimates],
+    steps: Sequence[int],
+    published: dict[str, Any],
 ) -> list[str]:
     """Markdown rows of IQM and mean return [95 % CI] and value bias at each of ``steps``, per algorithm."""
-    lines = ["", "At selected steps (the last evaluation at or before each; 95 % stratified-bootstrap CIs):", "",
-             "| algo | step | IQM return | mean return | value bias % (IQM) |", "|---|---|---|---|---|"]
+    lines = [
+        "",
+        "At selected steps (the last evaluation at or before each; 95 % stratified-bootstrap CIs):",
+        "",
+        "| algo | step | IQM return | mean return | value bias % (IQM) |",
+        "|---|---|---|---|---|",
+    ]
 
     def cell(point: np.ndarray, ci: np.ndarray, i: int) -> str:
         return f"{point[i]:.1f} [{ci[0, i]:.1f}, {ci[1, i]:.1f}]"
@@ -673,8 +722,10 @@ def steps_table(
         for step in steps:
             rewards = frame.loc[frame["step"] == step, "reward"]
             if len(rewards):
-                lines.append(f"| {name} (published, {len(rewards)} seeds) | {step} | – | {rewards.mean():.1f} "
-                             f"[{rewards.min():.1f}, {rewards.max():.1f}] (min, max) | – |")
+                lines.append(
+                    f"| {name} (published, {len(rewards)} seeds) | {step} | – | {rewards.mean():.1f} "
+                    f"[{rewards.min():.1f}, {rewards.max():.1f}] (min, max) | – |"
+                )
     return lines
 
 
@@ -707,12 +758,21 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--address", default=None, help="Ray cluster to join ('auto' or HOST:PORT); default: a local one"
     )
     parser.add_argument("--num-cpus", type=int, default=None, help="cores of a local Ray / pool (default: all)")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads per run (default: cores / parallel runs, at least 1; 1 on a cluster)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads per run (default: cores / parallel runs, at least 1; 1 on a cluster)",
+    )
     parser.add_argument("--max-retries", type=int, default=3, help="restarts of a run that dies")
     parser.add_argument("--bootstrap-reps", type=int, default=2000, help="stratified-bootstrap replicates")
-    parser.add_argument("--report-steps", type=int, nargs="*", default=[],
-                        help="also tabulate the results at these steps (e.g. 25000 50000 100000)")
+    parser.add_argument(
+        "--report-steps",
+        type=int,
+        nargs="*",
+        default=[],
+        help="also tabulate the results at these steps (e.g. 25000 50000 100000)",
+    )
     parser.add_argument("--device", default="auto")
     # Testing: "NAME:SEED:STEP" kills that run's process (SIGKILL) when it reaches STEP, on its first attempt.
     parser.add_argument("--fault-at", default=None, help=argparse.SUPPRESS)
@@ -741,8 +801,11 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
             )
         algo = _read_yaml(config).get("algo", name)
         if algo not in ALGOS:
-            where = (f"{config} says algo: {algo}" if algo != name
-                     else f"{name} is not an algorithm and {config} has no algo: key")
+            where = (
+                f"{config} says algo: {algo}"
+                if algo != name
+                else f"{name} is not an algorithm and {config} has no algo: key"
+            )
             raise ValueError(f"--algos {name}: {where}. Name one of {sorted(ALGOS)} in a top-level `algo:` key.")
         resolved[name] = (algo, config.resolve())
     return resolved
@@ -751,12 +814,16 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
 def check_reference(reference: Path, env: str) -> None:
     """Refuse a ``--reference`` folder that is missing or has no ``NAME/ENV.csv`` for ``env``."""
     if not reference.is_dir():
-        raise ValueError(f"--reference {reference}: no such folder. It must hold NAME/{env}.csv files "
-                         "(columns step, reward, seed), e.g. results/reference/tdmpc2/cartpole-swingup.csv.")
+        raise ValueError(
+            f"--reference {reference}: no such folder. It must hold NAME/{env}.csv files "
+            "(columns step, reward, seed), e.g. results/reference/tdmpc2/cartpole-swingup.csv."
+        )
     if not list(reference.glob(f"*/{env}.csv")):
         found = sorted(str(path.relative_to(reference)) for path in reference.glob("*/*.csv"))[:10]
-        raise ValueError(f"--reference {reference} has no NAME/{env}.csv (found: {', '.join(found) or 'no CSV'}). "
-                         "Leave --reference out for this env, or add the published curve.")
+        raise ValueError(
+            f"--reference {reference} has no NAME/{env}.csv (found: {', '.join(found) or 'no CSV'}). "
+            "Leave --reference out for this env, or add the published curve."
+        )
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -797,14 +864,21 @@ def plan_run(spec: RunSpec) -> str:
         return "run"
     info = json.loads(info_path.read_text())
     stored = json.loads((run_dir / "spec.json").read_text()) if (run_dir / "spec.json").exists() else {}
-    changed = [f"{key}: stored {stored.get(key)!r}, now {getattr(spec, key)!r}"
-               for key in RESULT_SETTINGS if stored.get(key) != getattr(spec, key)]
+    changed = [
+        f"{key}: stored {stored.get(key)!r}, now {getattr(spec, key)!r}"
+        for key in RESULT_SETTINGS
+        if stored.get(key) != getattr(spec, key)
+    ]
     if changed:
-        raise ValueError(f"{run_dir} holds a run with other settings ({'; '.join(changed)}). Rerun with its settings "
-                         "(a larger --timesteps extends it), or use another --out.")
+        raise ValueError(
+            f"{run_dir} holds a run with other settings ({'; '.join(changed)}). Rerun with its settings "
+            "(a larger --timesteps extends it), or use another --out."
+        )
     if stored.get("timesteps", 0) > spec.timesteps:
-        raise ValueError(f"{run_dir} holds a run of --timesteps {stored['timesteps']}, more than {spec.timesteps}. "
-                         f"Pass --timesteps {stored['timesteps']} or more (more extends it), or use another --out.")
+        raise ValueError(
+            f"{run_dir} holds a run of --timesteps {stored['timesteps']}, more than {spec.timesteps}. "
+            f"Pass --timesteps {stored['timesteps']} or more (more extends it), or use another --out."
+        )
     steps = info.get("steps", 0)
     return "done" if info["done"] and steps >= spec.timesteps else "run"
 
@@ -854,10 +928,24 @@ def main(argv: Sequence[str] | None = None) -> str:
         name, seed, step = args.fault_at.split(":")
         fault[(name, int(seed))] = int(step)
     specs = [
-        RunSpec(name, algo, args.env, seed, args.timesteps, str((out / "runs" / name / f"seed_{seed}").resolve()),
-                str(config), _entry(config, args.env), eval_freq, args.eval_episodes, args.save_freq or eval_freq,
-                args.device, threads, fault.get((name, seed)))
-        for name, (algo, config) in algos.items() for seed in range(args.seeds)
+        RunSpec(
+            name,
+            algo,
+            args.env,
+            seed,
+            args.timesteps,
+            str((out / "runs" / name / f"seed_{seed}").resolve()),
+            str(config),
+            _entry(config, args.env),
+            eval_freq,
+            args.eval_episodes,
+            args.save_freq or eval_freq,
+            args.device,
+            threads,
+            fault.get((name, seed)),
+        )
+        for name, (algo, config) in algos.items()
+        for seed in range(args.seeds)
     ]
     plans = [plan_run(spec) for spec in specs]  # every folder checked before any is written
     run_dirs = []
@@ -867,8 +955,14 @@ def main(argv: Sequence[str] | None = None) -> str:
             run_dirs.append(spec.run_dir)
     if run_dirs:
         run_grid(run_dirs, args.backend, args.address, args.num_cpus, args.max_retries, threads)
-    text = report(out, args.env, load_runs(out, list(algos), range(args.seeds)), args.bootstrap_reps, args.reference,
-                  args.report_steps)
+    text = report(
+        out,
+        args.env,
+        load_runs(out, list(algos), range(args.seeds)),
+        args.bootstrap_reps,
+        args.reference,
+        args.report_steps,
+    )
     print(text)
     return text
 

@@ -157,6 +157,15 @@ def update_flops(shapes: NetworkShapes, batch_size: int = 256, horizon: int = 3)
 
 
 __all__ = [
-    "Matmul", "NetworkShapes", "backward_flops", "backward_matmuls", "forward_flops", "forward_matmuls", "mlp_layers",
-    "plan_flops", "plan_matmuls", "update_flops", "update_matmuls",
+    "Matmul",
+    "NetworkShapes",
+    "backward_flops",
+    "backward_matmuls",
+    "forward_flops",
+    "forward_matmuls",
+    "mlp_layers",
+    "plan_flops",
+    "plan_matmuls",
+    "update_flops",
+    "update_matmuls",
 ]

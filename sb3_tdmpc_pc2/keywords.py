@@ -25,8 +25,13 @@ class UnknownKeywordError(TypeError):
     :param nested: ``{keyword: names}``: names that belong in that keyword's dict (``policy_kwargs``)
     """
 
-    def __init__(self, owner: str, unknown: Iterable[str], valid: Iterable[str],
-                 nested: Mapping[str, Iterable[str]] | None = None) -> None:
+    def __init__(
+        self,
+        owner: str,
+        unknown: Iterable[str],
+        valid: Iterable[str],
+        nested: Mapping[str, Iterable[str]] | None = None,
+    ) -> None:
         self.owner, self.unknown = owner, list(unknown)
         self.valid = sorted(name for name in valid if not name.startswith("_"))
         self.suggestions = {key: difflib.get_close_matches(key, self.valid, n=3, cutoff=0.6) for key in self.unknown}
@@ -34,8 +39,9 @@ class UnknownKeywordError(TypeError):
         for key in self.unknown:
             home = next((name for name, names in (nested or {}).items() if key in set(names)), None)
             if home is not None:
-                parts.append(f"{owner} got an unknown keyword {key!r}: it is a key of {home}; pass "
-                             f"{home}=dict({key}=...).")
+                parts.append(
+                    f"{owner} got an unknown keyword {key!r}: it is a key of {home}; pass {home}=dict({key}=...)."
+                )
             elif self.suggestions[key]:
                 close = " or ".join(repr(name) for name in self.suggestions[key])
                 parts.append(f"{owner} got an unknown keyword {key!r}. Did you mean {close}?")
@@ -48,8 +54,11 @@ def _parameters(function: Callable[..., Any], skip: int = 0, optional_only: bool
     """The keyword-passable parameter names of ``function``, without the first ``skip`` (and, with
     ``optional_only``, without those that have no default)."""
     kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
-    return [p.name for p in list(inspect.signature(function).parameters.values())[skip:]
-            if p.kind in kinds and not (optional_only and p.default is inspect.Parameter.empty)]
+    return [
+        p.name
+        for p in list(inspect.signature(function).parameters.values())[skip:]
+        if p.kind in kinds and not (optional_only and p.default is inspect.Parameter.empty)
+    ]
 
 
 def keyword_names(init: Callable[..., Any]) -> list[str]:

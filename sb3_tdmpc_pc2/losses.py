@@ -117,7 +117,11 @@ class _QTerm(NamedTuple):
 
 
 def _q_term(
-    world_model: WorldModel, latents: th.Tensor, scale: RunningScale, rho: float, entropy_coef: float,
+    world_model: WorldModel,
+    latents: th.Tensor,
+    scale: RunningScale,
+    rho: float,
+    entropy_coef: float,
     eps: th.Tensor | None,
 ) -> _QTerm:
     """TD-MPC2's policy objective, shared by every variant; updates ``S_q`` from Q at t = 0 before scaling."""
@@ -176,8 +180,14 @@ def tdmpc2_policy_loss(
     """TD-MPC2's policy objective alone (reference ``sac``): ``mean_t rho^t mean_b(alpha log pi(a_t) - Q_t / S_q)``."""
     term = _q_term(world_model, latents, scale, rho, entropy_coef, eps)
     zero = th.zeros_like(term.loss)
-    return PolicyLoss(term.loss, term.loss, zero, th.zeros((), dtype=th.bool, device=zero.device),
-                      term.policy.log_prob.mean(), scale.value.clone())
+    return PolicyLoss(
+        term.loss,
+        term.loss,
+        zero,
+        th.zeros((), dtype=th.bool, device=zero.device),
+        term.policy.log_prob.mean(),
+        scale.value.clone(),
+    )
 
 
 def behaviour_cloning_policy_loss(
@@ -201,8 +211,14 @@ def behaviour_cloning_policy_loss(
     squared_error = (term.policy.action - targets).pow(2).sum(-1).mean(-1)  # (H,)
     prior_loss = (term.weights * squared_error).mean()
     total = term.loss + prior_coef * prior_loss
-    return PolicyLoss(total, term.loss, prior_loss, th.ones((), dtype=th.bool, device=total.device),
-                      term.policy.log_prob.mean(), scale.value.clone())
+    return PolicyLoss(
+        total,
+        term.loss,
+        prior_loss,
+        th.ones((), dtype=th.bool, device=total.device),
+        term.policy.log_prob.mean(),
+        scale.value.clone(),
+    )
 
 
 #: The reference's bounds of the log-likelihood in the BC objective.
@@ -235,8 +251,15 @@ def likelihood_policy_loss(
         log_prob_scale.update(log_mu[0])
         stats["log_prob_scale"] = log_prob_scale.value.clone()
     total = -(term.weights * (log_mu / scale.value).mean(dim=(1, 2))).mean()
-    return PolicyLoss(total, th.zeros_like(total), total.detach(), th.ones((), dtype=th.bool, device=total.device),
-                      term.policy.log_prob.mean(), scale.value.clone(), stats)
+    return PolicyLoss(
+        total,
+        th.zeros_like(total),
+        total.detach(),
+        th.ones((), dtype=th.bool, device=total.device),
+        term.policy.log_prob.mean(),
+        scale.value.clone(),
+        stats,
+    )
 
 
 #: The reference's clamp of the AWAC weights exp(advantage / lambda).
@@ -265,8 +288,15 @@ def awac_policy_loss(
     log_likelihood = world_model.raw_log_likelihood(latents, actions)
     total = (term.weights * (-weight * log_likelihood).mean(dim=(1, 2))).mean()
     zero = th.zeros_like(total)
-    return PolicyLoss(total, zero, zero, th.zeros((), dtype=th.bool, device=total.device),
-                      term.policy.log_prob.mean(), scale.value.clone(), {"awac_weight": weight.mean()})
+    return PolicyLoss(
+        total,
+        zero,
+        zero,
+        th.zeros((), dtype=th.bool, device=total.device),
+        term.policy.log_prob.mean(),
+        scale.value.clone(),
+        {"awac_weight": weight.mean()},
+    )
 
 
 #: The policy objectives by name, and the reference config's ``actor_mode`` name of each.

@@ -58,9 +58,18 @@ def _plan_guard_key(
 ) -> tuple[Any, ...]:
     """What the compiled :func:`planned_action` assumes: the model object and mode, shapes, dtypes, settings."""
     return (
-        id(world_model), world_model.training, world_model.q_ensemble.training, obs.shape, obs.stride(), obs.dtype,
-        obs.device, warm_start.shape, warm_start.stride(), warm_start.dtype,
-        None if keep is None else (keep.shape, keep.stride()), config,
+        id(world_model),
+        world_model.training,
+        world_model.q_ensemble.training,
+        obs.shape,
+        obs.stride(),
+        obs.dtype,
+        obs.device,
+        warm_start.shape,
+        warm_start.stride(),
+        warm_start.dtype,
+        None if keep is None else (keep.shape, keep.stride()),
+        config,
     )
 
 

@@ -66,14 +66,18 @@ def kernel_breakdown(fn: Callable[[], Any], calls: int) -> dict[str, float]:
 
 def _cumulative(stats: pstats.Stats, file_part: str, function: str) -> float:
     # Stats.stats: set by the constructor, absent from typeshed's stub
-    return sum(entry[3] for (path, _, name), entry in stats.stats.items()  # type: ignore[attr-defined]
-               if name == function and file_part in path)
+    return sum(
+        entry[3]
+        for (path, _, name), entry in stats.stats.items()  # type: ignore[attr-defined]
+        if name == function and file_part in path
+    )
 
 
 def learn_breakdown(env: str, steps: int) -> dict[str, float]:
     """Milliseconds per env step of ``learn`` after the seed phase, by part (cProfile)."""
-    model = TDMPCPC2(env, learning_starts=300, pretrain_steps=2, seed=0, **cpu_small_keywords(),
-                     policy_kwargs=dict(compile=True))
+    model = TDMPCPC2(
+        env, learning_starts=300, pretrain_steps=2, seed=0, **cpu_small_keywords(), policy_kwargs=dict(compile=True)
+    )
     model.learn(400)  # seed phase, burst, compilation
     model.learn(100, reset_num_timesteps=False)
     profiler = cProfile.Profile()

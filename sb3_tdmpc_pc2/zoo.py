@@ -155,8 +155,9 @@ def _records_configuration(objective: Objective) -> Objective:
             return objective(manager, trial)
         finally:
             if manager.algo in ("tdmpcpc2", "tdmpc2") and trial.params:
-                record_configuration(trial, manager._hyperparams, n_envs=manager.n_envs,
-                                     n_timesteps=manager.n_timesteps)
+                record_configuration(
+                    trial, manager._hyperparams, n_envs=manager.n_envs, n_timesteps=manager.n_timesteps
+                )
 
     wrapper.records_configuration = True  # type: ignore[attr-defined]  # a marker on the function object
     return wrapper

@@ -80,8 +80,16 @@ def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
     data = json.loads(last)
     assert data == json.loads(json.dumps(results, sort_keys=True))
     config = data["configs"]["1M_6x2"]
-    for key in ("plan_ms_n1", "plan_ratio_n1", "plan_ms_n2", "plan_ratio_n2", "update_ms", "update_ratio",
-                "plan_gflop", "update_gflop"):
+    for key in (
+        "plan_ms_n1",
+        "plan_ratio_n1",
+        "plan_ms_n2",
+        "plan_ratio_n2",
+        "update_ms",
+        "update_ratio",
+        "plan_gflop",
+        "update_gflop",
+    ):
         assert config[key] > 0, key
     for key in ("plan_ms", "plan_ratio", "update_ms", "update_ratio", "matmul_gflops", "peak_rss_mb", "load_average"):
         assert key in data, key
@@ -101,7 +109,8 @@ def test_learn_steps_per_second(tiny_preset):
     # plan and update are timed inside the same steps: their share of the wall time is at most 1
     assert 0 < figures["plan_update_share"] <= 1
     assert figures["fraction_of_bound"] == pytest.approx(
-        figures["steps_per_s"] * (figures["plan_ms"] + figures["update_ms"]) / 1e3)
+        figures["steps_per_s"] * (figures["plan_ms"] + figures["update_ms"]) / 1e3
+    )
 
 
 def test_h1hand_buffer_fits_the_papers_figure():
@@ -111,8 +120,23 @@ def test_h1hand_buffer_fits_the_papers_figure():
 
 def test_learn_figures_set_against_the_same_runs_plan_and_update(tiny_preset, tmp_path):
     md = tmp_path / "BENCHMARKS.md"
-    results = benchmark.main(["--quick", "--threads", "1", "--sizes", "1", "--dims", "5x1", "--n-envs", "1",
-                              "--batch-size", "8", "--markdown", str(md)])
+    results = benchmark.main(
+        [
+            "--quick",
+            "--threads",
+            "1",
+            "--sizes",
+            "1",
+            "--dims",
+            "5x1",
+            "--n-envs",
+            "1",
+            "--batch-size",
+            "8",
+            "--markdown",
+            str(md),
+        ]
+    )
     learn = results["learn"]
     assert set(learn) == {"1M_cartpole-swingup", "cpu-demo_cartpole-swingup"}
     for key, entry in learn.items():
@@ -133,8 +157,7 @@ def test_peak_rss_of_learn_with_a_full_buffer_in_a_fresh_process():
 
 def test_cpu_small_row_eager_with_its_learn_figure():
     probe = benchmark.MatmulProbe(th.device("cpu"))
-    row = benchmark.bench_cpu_small((5, 1), th.device("cpu"), probe, repeats=1, warmup=0, learn_steps=3,
-                                    modes=(False,))
+    row = benchmark.bench_cpu_small((5, 1), th.device("cpu"), probe, repeats=1, warmup=0, learn_steps=3, modes=(False,))
     assert row["plan_ms_eager"] > 0 and row["update_ms_eager"] > 0 and "reference_plan_ms" not in row
     assert 0 < row["learn_plan_update_share"] <= 1 and row["learn_steps_per_s"] > 0
     text = "\n".join(benchmark.cpu_small_rows({"5x1": row}))
@@ -144,8 +167,19 @@ def test_cpu_small_row_eager_with_its_learn_figure():
 def test_reference_agent_configuration_and_path_errors(tmp_path):
     from sb3_tdmpc_pc2.reference_agent import find_reference_package, reference_config
 
-    settings = dict(latent_dim=32, mlp_dim=64, enc_dim=64, num_enc_layers=2, num_q=2, batch_size=64, horizon=3,
-                    iterations=3, num_samples=64, num_elites=8, num_pi_trajs=4)
+    settings = dict(
+        latent_dim=32,
+        mlp_dim=64,
+        enc_dim=64,
+        num_enc_layers=2,
+        num_q=2,
+        batch_size=64,
+        horizon=3,
+        iterations=3,
+        num_samples=64,
+        num_elites=8,
+        num_pi_trajs=4,
+    )
     # the reference adds 2 iterations itself for action_dim >= 20: both agents then plan with 3
     assert reference_config(151, 61, settings).iterations == 1
     assert reference_config(5, 1, settings).iterations == 3

@@ -36,8 +36,16 @@ def fill(buffer, episodes_per_env, terminated_ends=True, steps=None):
             truncated = end and not (terminated_ends and episode % 2 == 0)
             infos.append({"TimeLimit.truncated": truncated})
             cursors[env] = [episode + 1, 0] if end else [episode, step + 1]
-        buffer.add(np.array(obs), np.array(next_obs), np.array(action), np.array(reward), np.array(done), infos,
-                   plan_mean=np.array(action) * 2, plan_std=np.full((n_envs, 1), 0.5))
+        buffer.add(
+            np.array(obs),
+            np.array(next_obs),
+            np.array(action),
+            np.array(reward),
+            np.array(done),
+            infos,
+            plan_mean=np.array(action) * 2,
+            plan_std=np.full((n_envs, 1), 0.5),
+        )
 
 
 def check_windows(samples, horizon):

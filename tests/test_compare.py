@@ -61,10 +61,33 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
     reference.mkdir(parents=True)
     (reference / "Pendulum-v1.csv").write_text("step,reward,seed\n0,-1200,1\n300,-900,1\n0,-1000,2\n300,-700,2\n")
     out = tmp_path / "out"
-    args = ["--env", "Pendulum-v1", "--algos", "tdmpcpc2", "sac", "--seeds", "2", "--timesteps", "300",
-            "--eval-freq", "150", "--eval-episodes", "1", "--save-freq", "100", "--out", str(out),
-            "--conf-dir", str(conf), "--reference", str(tmp_path / "reference"), "--num-cpus", "2",
-            "--bootstrap-reps", "50"]
+    args = [
+        "--env",
+        "Pendulum-v1",
+        "--algos",
+        "tdmpcpc2",
+        "sac",
+        "--seeds",
+        "2",
+        "--timesteps",
+        "300",
+        "--eval-freq",
+        "150",
+        "--eval-episodes",
+        "1",
+        "--save-freq",
+        "100",
+        "--out",
+        str(out),
+        "--conf-dir",
+        str(conf),
+        "--reference",
+        str(tmp_path / "reference"),
+        "--num-cpus",
+        "2",
+        "--bootstrap-reps",
+        "50",
+    ]
     table = main([*args, "--fault-at", "sac:1:250"])  # that run's process is killed (SIGKILL) at step 250
     progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("compare: ")]
 
@@ -88,8 +111,10 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
     assert {p: p.stat().st_mtime for p in mtimes} == mtimes
 
     # Progress while it ran (issue 20): a line per attempt, per evaluation and per finished run.
-    assert progress[0] == ("compare: 4 runs on a local Ray instance; a line per evaluation below, each run's training "
-                           "log in runs/NAME/seed_S/stdout.log")
+    assert progress[0] == (
+        "compare: 4 runs on a local Ray instance; a line per evaluation below, each run's training "
+        "log in runs/NAME/seed_S/stdout.log"
+    )
     for algo in ("tdmpcpc2", "sac"):
         for seed in (0, 1):
             lines = [line.split(": ", 2)[2] for line in progress if line.startswith(f"compare: {algo} seed_{seed}: ")]
@@ -97,8 +122,9 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
             assert [line.split(" steps")[0] for line in evaluations] == ["150/300", "300/300"], lines
             assert re.fullmatch(r"150/300 steps \(50 %\), eval return -\d+\.\d, about \dm\d\ds left", evaluations[0])
             assert re.fullmatch(r"300/300 steps \(100 %\), eval return -\d+\.\d", evaluations[1])
-            attempts = ["attempt 1 starts (300 steps)"] + (["attempt 2 resumes from step 200 (300 steps)"]
-                                                           if (algo, seed) == ("sac", 1) else [])
+            attempts = ["attempt 1 starts (300 steps)"] + (
+                ["attempt 2 resumes from step 200 (300 steps)"] if (algo, seed) == ("sac", 1) else []
+            )
             assert [line for line in lines if line.startswith("attempt")] == attempts
             assert re.fullmatch(rf"done, 300 steps in \dm\d\ds \({len(attempts)} attempts?\)", lines[-1])
             # The run's log carries SB3's metrics (it used to hold only the hyperparameters).
@@ -131,12 +157,35 @@ def test_local_backend_resumes_ppo_with_its_normalisation(tmp_path):
     conf.mkdir()
     (conf / "ppo.yml").write_text(
         "Pendulum-v1:\n  policy: MlpPolicy\n  n_timesteps: 256\n  normalize: true\n  n_steps: 64\n  batch_size: 32\n"
-        "  n_epochs: 1\n  policy_kwargs: \"dict(net_arch=[16])\"\n"
+        '  n_epochs: 1\n  policy_kwargs: "dict(net_arch=[16])"\n'
     )
     out = tmp_path / "out"
-    table = main(["--env", "Pendulum-v1", "--algos", "ppo", "--seeds", "1", "--timesteps", "256", "--eval-freq", "128",
-                  "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf), "--backend", "local",
-                  "--bootstrap-reps", "20", "--fault-at", "ppo:0:200"])
+    table = main(
+        [
+            "--env",
+            "Pendulum-v1",
+            "--algos",
+            "ppo",
+            "--seeds",
+            "1",
+            "--timesteps",
+            "256",
+            "--eval-freq",
+            "128",
+            "--eval-episodes",
+            "1",
+            "--out",
+            str(out),
+            "--conf-dir",
+            str(conf),
+            "--backend",
+            "local",
+            "--bootstrap-reps",
+            "20",
+            "--fault-at",
+            "ppo:0:200",
+        ]
+    )
     run = out / "runs" / "ppo" / "seed_0"
     info = json.loads((run / "run.json").read_text())
     assert [a["start_step"] for a in info["attempts"]] == [0, 128] and info["done"]
@@ -230,9 +279,36 @@ def test_derived_variants_run_side_by_side_under_their_names(tmp_path):
     (conf / "tdmpcpc2.yml").write_text(TINY_TDMPC)
     (conf / "awac.yml").write_text("algo: tdmpcpc2\nbase: tdmpcpc2.yml\nhyperparams:\n  policy_objective: awac\n")
     out = tmp_path / "out"
-    table = main(["--env", "Pendulum-v1", "--algos", "tdmpcpc2", "awac", "--seeds", "1", "--timesteps", "200",
-                  "--eval-freq", "200", "--eval-episodes", "1", "--out", str(out), "--conf-dir", str(conf),
-                  "--num-cpus", "2", "--bootstrap-reps", "20", "--backend", "local", "--report-steps", "150", "200"])
+    table = main(
+        [
+            "--env",
+            "Pendulum-v1",
+            "--algos",
+            "tdmpcpc2",
+            "awac",
+            "--seeds",
+            "1",
+            "--timesteps",
+            "200",
+            "--eval-freq",
+            "200",
+            "--eval-episodes",
+            "1",
+            "--out",
+            str(out),
+            "--conf-dir",
+            str(conf),
+            "--num-cpus",
+            "2",
+            "--bootstrap-reps",
+            "20",
+            "--backend",
+            "local",
+            "--report-steps",
+            "150",
+            "200",
+        ]
+    )
     rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines() if line.startswith("| ")]
     assert {"tdmpcpc2", "awac"} <= set(rows)
     # --report-steps: one row per algo and step; 150 falls back to the last evaluation before it (none here)
@@ -255,9 +331,14 @@ def test_shipped_variant_configs_derive_from_their_algorithm(folder, env_id):
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
     conf = CONFIG_DIR / folder if folder else CONFIG_DIR
-    variants = {"tdmpc_bc": ("policy_objective", "tdmpc_bc"), "tdmpc_bc_mean": ("policy_objective", "tdmpc_bc_mean"),
-                "bc": ("policy_objective", "bc"), "awac": ("policy_objective", "awac"),
-                "tdmpcpc2_mix": ("nominal_policy_prob", 0.5), "tdmpc2_mix": ("nominal_policy_prob", 0.5)}
+    variants = {
+        "tdmpc_bc": ("policy_objective", "tdmpc_bc"),
+        "tdmpc_bc_mean": ("policy_objective", "tdmpc_bc_mean"),
+        "bc": ("policy_objective", "bc"),
+        "awac": ("policy_objective", "awac"),
+        "tdmpcpc2_mix": ("nominal_policy_prob", 0.5),
+        "tdmpc2_mix": ("nominal_policy_prob", 0.5),
+    }
     resolved = resolve_algos(list(variants), conf)
     for name, (key, value) in variants.items():
         algo, config = resolved[name]
@@ -281,8 +362,26 @@ def test_rerun_extends_a_longer_request_and_refuses_other_settings(tmp_path):
     conf.mkdir()
     (conf / "sac.yml").write_text(TINY_SAC)  # SB3's default buffer_size: 1M steps
     out = tmp_path / "out"
-    args = ["--env", "Pendulum-v1", "--algos", "sac", "--seeds", "1", "--eval-freq", "100", "--eval-episodes", "1",
-            "--out", str(out), "--conf-dir", str(conf), "--backend", "local", "--bootstrap-reps", "20"]
+    args = [
+        "--env",
+        "Pendulum-v1",
+        "--algos",
+        "sac",
+        "--seeds",
+        "1",
+        "--eval-freq",
+        "100",
+        "--eval-episodes",
+        "1",
+        "--out",
+        str(out),
+        "--conf-dir",
+        str(conf),
+        "--backend",
+        "local",
+        "--bootstrap-reps",
+        "20",
+    ]
     main([*args, "--timesteps", "200"])
     run = out / "runs" / "sac" / "seed_0"
     checkpoint = {p.name: p.stat().st_size for p in (run / "checkpoint").iterdir()}
@@ -350,8 +449,11 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
 
     def start(*args: str) -> None:  # its own process group: killed as a whole below, and nothing else
         with open(tmp_path / f"node_{len(nodes)}.log", "w") as log:
-            nodes.append(subprocess.Popen([ray, "start", *args, *node], env=env, stdout=log, stderr=subprocess.STDOUT,
-                                          start_new_session=True))
+            nodes.append(
+                subprocess.Popen(
+                    [ray, "start", *args, *node], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+                )
+            )
 
     def wait_until(ready: Callable[[], bool], seconds: float = 90) -> bool:
         deadline = time.monotonic() + seconds
@@ -368,8 +470,9 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
             return sock.connect_ex(("127.0.0.1", port)) == 0
 
     def alive_nodes() -> int:
-        status = subprocess.run([ray, "status", f"--address=127.0.0.1:{port}"], env=env, capture_output=True,
-                                text=True, timeout=60)
+        status = subprocess.run(
+            [ray, "status", f"--address=127.0.0.1:{port}"], env=env, capture_output=True, text=True, timeout=60
+        )
         return status.stdout.count(" node_") if status.returncode == 0 else 0
 
     try:
@@ -412,13 +515,17 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
         result = subprocess.run(command, env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert result.returncode == 0, result.stderr[-3000:]
         lines = result.stdout.splitlines()
-        assert lines[0] == (f"compare: 2 runs on the Ray cluster at 127.0.0.1:{port}; a line per evaluation below, "
-                            "each run's training log in runs/NAME/seed_S/stdout.log")
+        assert lines[0] == (
+            f"compare: 2 runs on the Ray cluster at 127.0.0.1:{port}; a line per evaluation below, "
+            "each run's training log in runs/NAME/seed_S/stdout.log"
+        )
         for seed in (0, 1):
             assert f"compare: sac seed_{seed}: 200/200 steps (100 %)" in result.stdout
         # The two runs (one CPU each) ran at once, one on each node.
-        where = {json.loads((out / "runs" / "sac" / f"seed_{seed}" / "run.json").read_text())["attempts"][0]["node"]
-                 for seed in (0, 1)}
+        where = {
+            json.loads((out / "runs" / "sac" / f"seed_{seed}" / "run.json").read_text())["attempts"][0]["node"]
+            for seed in (0, 1)
+        }
         assert len(where) == 2 and all("(Ray node " in name for name in where), where
         assert "| sac | 2 | 200 |" in result.stdout
 
@@ -455,9 +562,18 @@ def test_progress_lines_follow_the_run_folders(tmp_path):
         folder.mkdir(parents=True)
 
     def write(folder, attempt, start, steps, seconds, rows, done=False):
-        (folder / "progress.json").write_text(json.dumps(
-            {"attempt": attempt, "start_step": start, "started": 1000.0, "timesteps": 1000, "steps": steps,
-             "time": 1000.0 + seconds}))
+        (folder / "progress.json").write_text(
+            json.dumps(
+                {
+                    "attempt": attempt,
+                    "start_step": start,
+                    "started": 1000.0,
+                    "timesteps": 1000,
+                    "steps": steps,
+                    "time": 1000.0 + seconds,
+                }
+            )
+        )
         (folder / "evaluations.csv").write_text("timesteps,mean_reward\n" + "".join(f"{s},{r}\n" for s, r in rows))
         attempts = [{"seconds": 30.0}] * attempt
         (folder / "run.json").write_text(json.dumps({"done": done, "steps": steps, "attempts": attempts}))

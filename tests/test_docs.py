@@ -27,9 +27,13 @@ def repository_paths(text: str) -> set[str]:
     """
     tops = {path.name for path in ROOT.iterdir() if not path.name.startswith(".")}
     found = {match.rstrip("/.,") for match in re.findall(r"(?<![\w/.:-])([\w.-]+/[\w./-]*|[\w-]+\.md)\b", text)}
-    return {path for path in found
-            if path.split("/")[0] in tops and path not in OUTPUTS
-            and not PLACEHOLDERS & {part.split(".")[0] for part in path.split("/")}}
+    return {
+        path
+        for path in found
+        if path.split("/")[0] in tops
+        and path not in OUTPUTS
+        and not PLACEHOLDERS & {part.split(".")[0] for part in path.split("/")}
+    }
 
 
 def _slug(heading: str) -> str:
@@ -45,8 +49,7 @@ def _anchors(page: Path) -> set[str]:
 
 def _links(text: str) -> list[str]:
     text = re.sub(r"```.*?```", "", text, flags=re.S)
-    return [target for target in re.findall(r"\]\(([^)\s]+)\)", text)
-            if not re.match(r"(https?|mailto):", target)]
+    return [target for target in re.findall(r"\]\(([^)\s]+)\)", text) if not re.match(r"(https?|mailto):", target)]
 
 
 # The front page and the top-level files that the docs include.
@@ -84,8 +87,12 @@ def test_docs_roles_and_includes_resolve(page: Path) -> None:
 
 def test_every_docs_page_is_in_a_toctree() -> None:
     index = (DOCS / "index.md").read_text()
-    listed = {line.strip() for block in re.findall(r"```\{toctree\}(.*?)```", index, flags=re.S)
-              for line in block.splitlines() if line.strip() and not line.strip().startswith(":")}
+    listed = {
+        line.strip()
+        for block in re.findall(r"```\{toctree\}(.*?)```", index, flags=re.S)
+        for line in block.splitlines()
+        if line.strip() and not line.strip().startswith(":")
+    }
     pages = {str(page.relative_to(DOCS).with_suffix("")) for page in DOCS_PAGES} - {"index"}
     assert pages == listed
 
@@ -97,5 +104,11 @@ def test_readme_is_a_front_page() -> None:
     command = re.search(r"(python -m )?pytest[^`]*", readme).group(0).strip()
     assert command in (ROOT / ".ci" / "run").read_text()
     linked = {target.partition("#")[0] for target in _links(readme)}
-    assert {"docs/getting_started.md", "docs/algorithms/index.md", "docs/environments/h1hand.md", "docs/compare.md",
-            "RESULTS.md", "BENCHMARKS.md"} <= linked
+    assert {
+        "docs/getting_started.md",
+        "docs/algorithms/index.md",
+        "docs/environments/h1hand.md",
+        "docs/compare.md",
+        "RESULTS.md",
+        "BENCHMARKS.md",
+    } <= linked

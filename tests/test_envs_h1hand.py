@@ -135,10 +135,12 @@ def test_random_actions_fall_within_30_to_100_steps(run_env):
 
 
 # --- rewards against hand computations ------------------------------------------------------------------------
-@pytest.mark.parametrize("sigmoid,value_at_margin", [("gaussian", 0.1), ("linear", 0.0), ("quadratic", 0.0),
-                                                     ("linear", 0.3)])
-@pytest.mark.parametrize("bounds,margin", [((0.0, 0.0), 1.0), ((1.65, math.inf), 0.4125), ((-0.19, 0.19), 0.2),
-                                           ((-1.0, 1.0), 0.0)])
+@pytest.mark.parametrize(
+    "sigmoid,value_at_margin", [("gaussian", 0.1), ("linear", 0.0), ("quadratic", 0.0), ("linear", 0.3)]
+)
+@pytest.mark.parametrize(
+    "bounds,margin", [((0.0, 0.0), 1.0), ((1.65, math.inf), 0.4125), ((-0.19, 0.19), 0.2), ((-1.0, 1.0), 0.0)]
+)
 def test_tolerance_matches_dm_control(sigmoid, value_at_margin, bounds, margin):
     from dm_control.utils.rewards import tolerance as dm_tolerance
 
@@ -166,8 +168,9 @@ def test_small_control_is_the_quadratic_tolerance():
     assert rewards.small_control(forces) == pytest.approx(expected, rel=1e-12)
 
 
-def _pose(env: H1HandEnv, root_z: float, pitch: float = 0.0, vx: float = 0.0, force_on: str | None = None,
-          force: float = 0.0) -> None:
+def _pose(
+    env: H1HandEnv, root_z: float, pitch: float = 0.0, vx: float = 0.0, force_on: str | None = None, force: float = 0.0
+) -> None:
     """Keyframe joints, root at ``root_z`` pitched by ``pitch``, the whole robot moving at ``vx``; every
     actuator commanded to its current value (zero force) except ``force_on`` (commanded ``force`` away)."""
     env.reset(seed=0)
@@ -299,11 +302,13 @@ def test_upstream_ids_keep_working_beside_ours(tmp_path):
     import orders, with ours the default for the short names."""
     fake = tmp_path / "humanoid_bench"
     fake.mkdir()
-    (fake / "__init__.py").write_text(textwrap.dedent("""
+    (fake / "__init__.py").write_text(
+        textwrap.dedent("""
         import gymnasium as gym
         for t in ("run", "stand", "sit_simple"):
             gym.register(f"h1hand-{t}-v0", entry_point="gymnasium.envs.classic_control:PendulumEnv")
-    """))
+    """)
+    )
     script = textwrap.dedent("""
         import sys, warnings, gymnasium as gym
         warnings.simplefilter("ignore")
@@ -318,8 +323,14 @@ def test_upstream_ids_keep_working_beside_ours(tmp_path):
         print("ok")
     """)
     for order in ("upstream_first", "ours_first"):
-        out = subprocess.run([sys.executable, "-c", script, order], cwd=REPO, capture_output=True, text=True,
-                             env={"PYTHONPATH": f"{tmp_path}:{REPO}", "PATH": "/usr/bin:/bin"}, timeout=120)
+        out = subprocess.run(
+            [sys.executable, "-c", script, order],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            env={"PYTHONPATH": f"{tmp_path}:{REPO}", "PATH": "/usr/bin:/bin"},
+            timeout=120,
+        )
         assert out.stdout.strip() == "ok", out.stderr[-2000:]
 
 

@@ -23,86 +23,247 @@ from envs.h1hand.env import H1HandEnv
 from envs.h1hand.robot import figures
 
 UPSTREAM_FIXED_STATES = {
-    ("stand", "A"): (0.980327869, {
-        "small_control": 0.980327869, "stand_reward": 1.0, "dont_move": 1.0, "standing": 1.0, "upright": 1.0}),
-    ("stand", "B"): (0.879471115, {
-        "small_control": 0.930519563, "stand_reward": 0.997368789, "dont_move": 0.947633268, "standing": 0.997368789,
-        "upright": 1.0}),
-    ("walk", "A"): (0.163387978, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0}),
-    ("walk", "B"): (0.460808513, {
-        "stand_reward": 0.997368789, "small_control": 0.930519563, "move": 0.496522819, "standing": 0.997368789,
-        "upright": 1.0}),
-    ("run", "A"): (0.163387978, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0}),
-    ("run", "B"): (0.215904525, {
-        "stand_reward": 0.997368789, "small_control": 0.930519563, "move": 0.232637897, "standing": 0.997368789,
-        "upright": 1.0}),
-    ("reach", "A"): (10.0, {
-        "hand_dist": 0.20678257, "healthy_reward": 5.0, "motion_penalty": 0.0, "reward_close": 5.0,
-        "reward_success": 0.0}),
-    ("reach", "B"): (9.900238389, {
-        "hand_dist": 0.140533423, "healthy_reward": 4.900332889, "motion_penalty": 0.945, "reward_close": 5.0,
-        "reward_success": 0.0}),
-    ("hurdle", "A"): (0.163387978, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0,
-        "wall_collision_discount": 1.0}),
-    ("hurdle", "B"): (0.215904525, {
-        "stand_reward": 0.997368789, "small_control": 0.930519563, "move": 0.232637897, "standing": 0.997368789,
-        "upright": 1.0, "wall_collision_discount": 1.0}),
-    ("crawl", "A"): (0.332741126, {
-        "crawling": 0.858346907, "crawling_head": 0.344825997, "small_control": 0.980327869, "move": 0.166666667,
-        "in_tunnel": 1.0}),
-    ("crawl", "B"): (0.498599438, {
-        "crawling": 0.884500539, "crawling_head": 0.393953277, "small_control": 0.930519563, "move": 0.496522819,
-        "in_tunnel": 1.0}),
-    ("maze", "A"): (100.262732241, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "wall_collision_discount": 1.0,
-        "stage_convert_reward": 100.0, "checkpoint_proximity_reward": 1e-09, "success_subtasks": 1.0}),
-    ("maze", "B"): (100.252280902, {
-        "stand_reward": 0.997368789, "small_control": 0.930519563, "move": 0.166666667,
-        "wall_collision_discount": 1.0, "stage_convert_reward": 100.0, "checkpoint_proximity_reward": 2e-09,
-        "success_subtasks": 1.0}),
-    ("sit_simple", "A"): (0.408428067, {
-        "small_control": 0.980327869, "sit_reward": 0.416623948, "dont_move": 1.0, "sitting": 0.020417379,
-        "upright": 1.0, "sitting_posture": 1.0}),
-    ("sit_simple", "B"): (0.240684376, {
-        "small_control": 0.930519563, "sit_reward": 0.272949368, "dont_move": 0.947633268, "sitting": 0.047588279,
-        "upright": 1.0, "sitting_posture": 1.0}),
-    ("sit_hard", "A"): (0.408428067, {
-        "small_control": 0.980327869, "sit_reward": 0.416623948, "dont_move": 1.0, "sitting": 0.020417379,
-        "upright": 1.0, "sitting_posture": 1.0}),
-    ("sit_hard", "B"): (0.240684376, {
-        "small_control": 0.930519563, "sit_reward": 0.272949368, "dont_move": 0.947633268, "sitting": 0.047588279,
-        "upright": 1.0, "sitting_posture": 1.0}),
-    ("balance_simple", "A"): (0.980327869, {
-        "small_control": 0.980327869, "stand_reward": 1.0, "dont_move": 1.0, "standing": 1.0, "upright": 1.0}),
-    ("balance_simple", "B"): (0.881791294, {
-        "small_control": 0.930519563, "stand_reward": 1.0, "dont_move": 0.947633268, "standing": 1.0,
-        "upright": 1.0}),
-    ("balance_hard", "A"): (0.980327869, {
-        "small_control": 0.980327869, "stand_reward": 1.0, "dont_move": 1.0, "standing": 1.0, "upright": 1.0}),
-    ("balance_hard", "B"): (0.881791294, {
-        "small_control": 0.930519563, "stand_reward": 1.0, "dont_move": 0.947633268, "standing": 1.0,
-        "upright": 1.0}),
-    ("stair", "A"): (0.163387978, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0}),
-    ("stair", "B"): (0.462024196, {
-        "stand_reward": 1.0, "small_control": 0.930519563, "move": 0.496522819, "standing": 1.0, "upright": 1.0}),
-    ("slide", "A"): (0.163387978, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0}),
-    ("slide", "B"): (0.462024196, {
-        "stand_reward": 1.0, "small_control": 0.930519563, "move": 0.496522819, "standing": 1.0, "upright": 1.0}),
-    ("pole", "A"): (0.573497268, {
-        "stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0,
-        "collision_discount": 1.0}),
-    ("pole", "B"): (0.87722507, {
-        "stand_reward": 0.997368789, "small_control": 0.930519563, "move": 0.826378971, "standing": 0.997368789,
-        "upright": 1.0, "collision_discount": 1.0}),
+    ("stand", "A"): (
+        0.980327869,
+        {"small_control": 0.980327869, "stand_reward": 1.0, "dont_move": 1.0, "standing": 1.0, "upright": 1.0},
+    ),
+    ("stand", "B"): (
+        0.879471115,
+        {
+            "small_control": 0.930519563,
+            "stand_reward": 0.997368789,
+            "dont_move": 0.947633268,
+            "standing": 0.997368789,
+            "upright": 1.0,
+        },
+    ),
+    ("walk", "A"): (
+        0.163387978,
+        {"stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0},
+    ),
+    ("walk", "B"): (
+        0.460808513,
+        {
+            "stand_reward": 0.997368789,
+            "small_control": 0.930519563,
+            "move": 0.496522819,
+            "standing": 0.997368789,
+            "upright": 1.0,
+        },
+    ),
+    ("run", "A"): (
+        0.163387978,
+        {"stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0},
+    ),
+    ("run", "B"): (
+        0.215904525,
+        {
+            "stand_reward": 0.997368789,
+            "small_control": 0.930519563,
+            "move": 0.232637897,
+            "standing": 0.997368789,
+            "upright": 1.0,
+        },
+    ),
+    ("reach", "A"): (
+        10.0,
+        {
+            "hand_dist": 0.20678257,
+            "healthy_reward": 5.0,
+            "motion_penalty": 0.0,
+            "reward_close": 5.0,
+            "reward_success": 0.0,
+        },
+    ),
+    ("reach", "B"): (
+        9.900238389,
+        {
+            "hand_dist": 0.140533423,
+            "healthy_reward": 4.900332889,
+            "motion_penalty": 0.945,
+            "reward_close": 5.0,
+            "reward_success": 0.0,
+        },
+    ),
+    ("hurdle", "A"): (
+        0.163387978,
+        {
+            "stand_reward": 1.0,
+            "small_control": 0.980327869,
+            "move": 0.166666667,
+            "standing": 1.0,
+            "upright": 1.0,
+            "wall_collision_discount": 1.0,
+        },
+    ),
+    ("hurdle", "B"): (
+        0.215904525,
+        {
+            "stand_reward": 0.997368789,
+            "small_control": 0.930519563,
+            "move": 0.232637897,
+            "standing": 0.997368789,
+            "upright": 1.0,
+            "wall_collision_discount": 1.0,
+        },
+    ),
+    ("crawl", "A"): (
+        0.332741126,
+        {
+            "crawling": 0.858346907,
+            "crawling_head": 0.344825997,
+            "small_control": 0.980327869,
+            "move": 0.166666667,
+            "in_tunnel": 1.0,
+        },
+    ),
+    ("crawl", "B"): (
+        0.498599438,
+        {
+            "crawling": 0.884500539,
+            "crawling_head": 0.393953277,
+            "small_control": 0.930519563,
+            "move": 0.496522819,
+            "in_tunnel": 1.0,
+        },
+    ),
+    ("maze", "A"): (
+        100.262732241,
+        {
+            "stand_reward": 1.0,
+            "small_control": 0.980327869,
+            "move": 0.166666667,
+            "wall_collision_discount": 1.0,
+            "stage_convert_reward": 100.0,
+            "checkpoint_proximity_reward": 1e-09,
+            "success_subtasks": 1.0,
+        },
+    ),
+    ("maze", "B"): (
+        100.252280902,
+        {
+            "stand_reward": 0.997368789,
+            "small_control": 0.930519563,
+            "move": 0.166666667,
+            "wall_collision_discount": 1.0,
+            "stage_convert_reward": 100.0,
+            "checkpoint_proximity_reward": 2e-09,
+            "success_subtasks": 1.0,
+        },
+    ),
+    ("sit_simple", "A"): (
+        0.408428067,
+        {
+            "small_control": 0.980327869,
+            "sit_reward": 0.416623948,
+            "dont_move": 1.0,
+            "sitting": 0.020417379,
+            "upright": 1.0,
+            "sitting_posture": 1.0,
+        },
+    ),
+    ("sit_simple", "B"): (
+        0.240684376,
+        {
+            "small_control": 0.930519563,
+            "sit_reward": 0.272949368,
+            "dont_move": 0.947633268,
+            "sitting": 0.047588279,
+            "upright": 1.0,
+            "sitting_posture": 1.0,
+        },
+    ),
+    ("sit_hard", "A"): (
+        0.408428067,
+        {
+            "small_control": 0.980327869,
+            "sit_reward": 0.416623948,
+            "dont_move": 1.0,
+            "sitting": 0.020417379,
+            "upright": 1.0,
+            "sitting_posture": 1.0,
+        },
+    ),
+    ("sit_hard", "B"): (
+        0.240684376,
+        {
+            "small_control": 0.930519563,
+            "sit_reward": 0.272949368,
+            "dont_move": 0.947633268,
+            "sitting": 0.047588279,
+            "upright": 1.0,
+            "sitting_posture": 1.0,
+        },
+    ),
+    ("balance_simple", "A"): (
+        0.980327869,
+        {"small_control": 0.980327869, "stand_reward": 1.0, "dont_move": 1.0, "standing": 1.0, "upright": 1.0},
+    ),
+    ("balance_simple", "B"): (
+        0.881791294,
+        {"small_control": 0.930519563, "stand_reward": 1.0, "dont_move": 0.947633268, "standing": 1.0, "upright": 1.0},
+    ),
+    ("balance_hard", "A"): (
+        0.980327869,
+        {"small_control": 0.980327869, "stand_reward": 1.0, "dont_move": 1.0, "standing": 1.0, "upright": 1.0},
+    ),
+    ("balance_hard", "B"): (
+        0.881791294,
+        {"small_control": 0.930519563, "stand_reward": 1.0, "dont_move": 0.947633268, "standing": 1.0, "upright": 1.0},
+    ),
+    ("stair", "A"): (
+        0.163387978,
+        {"stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0},
+    ),
+    ("stair", "B"): (
+        0.462024196,
+        {"stand_reward": 1.0, "small_control": 0.930519563, "move": 0.496522819, "standing": 1.0, "upright": 1.0},
+    ),
+    ("slide", "A"): (
+        0.163387978,
+        {"stand_reward": 1.0, "small_control": 0.980327869, "move": 0.166666667, "standing": 1.0, "upright": 1.0},
+    ),
+    ("slide", "B"): (
+        0.462024196,
+        {"stand_reward": 1.0, "small_control": 0.930519563, "move": 0.496522819, "standing": 1.0, "upright": 1.0},
+    ),
+    ("pole", "A"): (
+        0.573497268,
+        {
+            "stand_reward": 1.0,
+            "small_control": 0.980327869,
+            "move": 0.166666667,
+            "standing": 1.0,
+            "upright": 1.0,
+            "collision_discount": 1.0,
+        },
+    ),
+    ("pole", "B"): (
+        0.87722507,
+        {
+            "stand_reward": 0.997368789,
+            "small_control": 0.930519563,
+            "move": 0.826378971,
+            "standing": 0.997368789,
+            "upright": 1.0,
+            "collision_discount": 1.0,
+        },
+    ),
 }
 SUCCESS_BARS = {
-    "stand": 800, "walk": 700, "run": 700, "reach": 12000, "hurdle": 700, "crawl": 700, "maze": 1200,
-    "sit_simple": 750, "sit_hard": 750, "balance_simple": 800, "balance_hard": 800, "stair": 700, "slide": 700,
+    "stand": 800,
+    "walk": 700,
+    "run": 700,
+    "reach": 12000,
+    "hurdle": 700,
+    "crawl": 700,
+    "maze": 1200,
+    "sit_simple": 750,
+    "sit_hard": 750,
+    "balance_simple": 800,
+    "balance_hard": 800,
+    "stair": 700,
+    "slide": 700,
     "pole": 700,
 }
 # Termination steps of upstream's h1hand-run-v0 from the same initial state (reset(seed=s)) and actions, seeds 0-3.
@@ -114,19 +275,43 @@ UPSTREAM_RUN_RANDOM_TERMINATION = [115, 145, 47, 45, 50, 52, 67, 66, 47, 58]
 # the keyframe posture moved by (x, y), yawed, pitched forward, with the given arm joints, zero velocity and ctrl.
 # Each lies 2 mm beyond the first contact on the way towards the prop, where upstream's discount drops to 0.1.
 # Upstream's reward there (maze at stage 0), read once with HumanoidBench; the fitted primitives miss each contact.
-_ARMS_BACK = {"left_shoulder_pitch": 0.5, "right_shoulder_pitch": 0.5, "left_shoulder_roll": 0.3,
-              "right_shoulder_roll": -0.3, "left_elbow": 1.5, "right_elbow": 1.5}
+_ARMS_BACK = {
+    "left_shoulder_pitch": 0.5,
+    "right_shoulder_pitch": 0.5,
+    "left_shoulder_roll": 0.3,
+    "right_shoulder_roll": -0.3,
+    "left_elbow": 1.5,
+    "right_elbow": 1.5,
+}
 UPSTREAM_CONTACT_STATES = [
     # task, robot body, prop geom, (x, y, yaw, pitch), joints, upstream reward (discount 0.1)
-    ("hurdle", "torso_link", "left_barrier_collision", (2.402, -3.9566, -1.583, 0.593), _ARMS_BACK,
-     0.014365724459017903),
-    ("hurdle", "rh_thdistal", "left_barrier_collision", (5.808, -3.9669, -1.031, 0.0),
-     {"right_shoulder_pitch": -1.32, "right_shoulder_roll": 0.16, "right_elbow": 0.47}, 0.016174863387978144),
+    (
+        "hurdle",
+        "torso_link",
+        "left_barrier_collision",
+        (2.402, -3.9566, -1.583, 0.593),
+        _ARMS_BACK,
+        0.014365724459017903,
+    ),
+    (
+        "hurdle",
+        "rh_thdistal",
+        "left_barrier_collision",
+        (5.808, -3.9669, -1.031, 0.0),
+        {"right_shoulder_pitch": -1.32, "right_shoulder_roll": 0.16, "right_elbow": 0.47},
+        0.016174863387978144,
+    ),
     ("maze", "torso_link", "block_collision_30", (-0.4972, 2.6778, 2.546, 0.582), _ARMS_BACK, 0.023488021304490715),
     ("maze", "lh_thdistal", "block_collision_62", (1.926, -2.5383, 0.462, 0.29), _ARMS_BACK, 0.025879781422696986),
     ("pole", "torso_link", "pole_r11_c3", (10.6213, -0.8722, -0.066, 0.514), _ARMS_BACK, 0.05334571659316642),
-    ("pole", "rh_thdistal", "pole_r1_c1", (1.2666, 1.7016, 2.685, 0.0),
-     {"left_shoulder_pitch": -1.31, "left_shoulder_roll": 0.56, "left_elbow": -0.14}, 0.05685792349726776),
+    (
+        "pole",
+        "rh_thdistal",
+        "pole_r1_c1",
+        (1.2666, 1.7016, 2.685, 0.0),
+        {"left_shoulder_pitch": -1.31, "left_shoulder_roll": 0.56, "left_elbow": -0.14},
+        0.05685792349726776,
+    ),
 ]
 DISCOUNT_KEYS = {"hurdle": "wall_collision_discount", "maze": "wall_collision_discount", "pole": "collision_discount"}
 TOL = 1e-6
@@ -181,8 +366,11 @@ def pose(env: H1HandEnv, x: float, y: float, yaw: float, pitch: float, joints: d
     data.qpos[0] += x
     data.qpos[1] += y
     quat = np.zeros(4)
-    mujoco.mju_mulQuat(quat, np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]),
-                       np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]))
+    mujoco.mju_mulQuat(
+        quat,
+        np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]),
+        np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]),
+    )
     data.qpos[3:7] = quat
     for name, value in joints.items():
         data.qpos[model.jnt_qposadr[model.joint(name).id]] = value
@@ -226,18 +414,25 @@ def test_fixed_state_reward_and_info_match_upstream(task, state):
     assert not env.task.terminated(env.data)
 
 
-@pytest.mark.parametrize("task,body,prop,placement,joints,upstream_reward", UPSTREAM_CONTACT_STATES,
-                         ids=[f"{case[0]}-{case[1]}" for case in UPSTREAM_CONTACT_STATES])
-def test_hand_or_torso_touching_a_wall_or_pole_discounts_as_upstream(task, body, prop, placement, joints,
-                                                                    upstream_reward):
+@pytest.mark.parametrize(
+    "task,body,prop,placement,joints,upstream_reward",
+    UPSTREAM_CONTACT_STATES,
+    ids=[f"{case[0]}-{case[1]}" for case in UPSTREAM_CONTACT_STATES],
+)
+def test_hand_or_torso_touching_a_wall_or_pole_discounts_as_upstream(
+    task, body, prop, placement, joints, upstream_reward
+):
     env = make(task)
     pose(env, *placement, joints)
     if isinstance(env.task, tasks.Maze):
         env.task.reset_state()
     assert robot_prop_contacts(env) == {(body, prop)}
     body_id = env.model.body(body).id
-    (geom,) = [g for g in range(env.model.ngeom) if env.model.geom_bodyid[g] == body_id
-               and env.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+    (geom,) = [
+        g
+        for g in range(env.model.ngeom)
+        if env.model.geom_bodyid[g] == body_id and env.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+    ]
     assert any(geom in pair for pair in env.data.contact.geom[: env.data.ncon])  # the hull itself touches
     reward, info = env.task.reward(env.data)
     assert info[DISCOUNT_KEYS[task]] == 0.1
@@ -304,8 +499,11 @@ def test_hurdle_discount_counts_barrier_contacts_only():
     reward, info = env.task.reward(env.data)
     assert "hurdle_1" in touched(env)
     assert info["wall_collision_discount"] == 1.0 and reward == pytest.approx(undiscounted(info))
-    for (x, y), barrier in (((3.0, 4.35), "right_barrier_collision"), ((3.0, -4.35), "left_barrier_collision"),
-                            ((-0.42, 0.0), "behind_barrier_collision")):
+    for (x, y), barrier in (
+        ((3.0, 4.35), "right_barrier_collision"),
+        ((3.0, -4.35), "left_barrier_collision"),
+        ((-0.42, 0.0), "behind_barrier_collision"),
+    ):
         place(env, x, y)
         reward, info = env.task.reward(env.data)
         assert barrier in touched(env)
@@ -345,7 +543,7 @@ def test_balance_termination_rules(task):
     assert not env.task.terminated(env.data)
     # (b) the floor touches something other than the sphere: the board ...
     fixed_state(env, "A")
-    env.data.qpos[board:board + 3] = (1.5, 0.0, 0.02)
+    env.data.qpos[board : board + 3] = (1.5, 0.0, 0.02)
     mujoco.mj_forward(env.model, env.data)
     assert env.task.terminated(env.data)
     # ... or the robot, standing on the floor beside the board
@@ -356,7 +554,7 @@ def test_balance_termination_rules(task):
     # (a) the sphere touches something other than the floor and the board: the robot
     fixed_state(env, "A")
     env.data.qpos[0:3] = (-0.05, -0.2, 1.2)  # the left foot and shin sink into the sphere
-    env.data.qpos[board:board + 3] = (0.0, 3.0, 0.37)
+    env.data.qpos[board : board + 3] = (0.0, 3.0, 0.37)
     mujoco.mj_forward(env.model, env.data)
     pairs = {tuple(sorted(env.model.geom(g).name for g in pair)) for pair in env.data.contact.geom[: env.data.ncon]}
     assert any("pivot_sphere_collision" in pair and "floor" not in pair for pair in pairs)
@@ -376,8 +574,12 @@ def test_crawl_in_tunnel_indicator():
         assert info["in_tunnel"] == float(inside)
         pelvis = env.data.xquat[env.model.body("pelvis").id]
         posture = gaussian(np.linalg.norm(pelvis - np.array([0.75, 0.0, 0.65, 0.0])))
-        expected = (0.1 * info["small_control"] + 0.25 * min(info["crawling"], info["crawling_head"])
-                    + 0.4 * info["move"] + 0.25 * posture)
+        expected = (
+            0.1 * info["small_control"]
+            + 0.25 * min(info["crawling"], info["crawling_head"])
+            + 0.4 * info["move"]
+            + 0.25 * posture
+        )
         assert reward == pytest.approx(expected if inside else 0.0)
 
 
@@ -387,7 +589,7 @@ def test_sit_terms_follow_the_moved_chair():
 
     def sit(chair_pose, robot_xyz):
         fixed_state(env, "A")
-        env.data.qpos[chair:chair + 7] = chair_pose
+        env.data.qpos[chair : chair + 7] = chair_pose
         env.data.qpos[0:3] = robot_xyz
         mujoco.mj_forward(env.model, env.data)
         return env.task.reward(env.data)
@@ -499,25 +701,35 @@ def test_reach_reset_draws_the_goal_and_observes_it():
 # --- the robot's collision model --------------------------------------------------------------------------------------
 def _robot_collision_geoms(model: mujoco.MjModel) -> list[int]:
     pelvis = model.body("pelvis").id
-    return [g for g in range(model.ngeom)
-            if model.body_rootid[model.geom_bodyid[g]] == pelvis and model.geom_contype[g]]
+    return [
+        g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == pelvis and model.geom_contype[g]
+    ]
 
 
 def test_self_collision_pairs_as_upstream():
     model = make("run").model
     geoms = _robot_collision_geoms(model)
     assert len(geoms) == 90
-    assert all(model.geom_contype[g] == 1 and model.geom_conaffinity[g] == 1 for g in range(model.ngeom)
-               if model.geom_contype[g] or model.geom_conaffinity[g])
-    excluded = {frozenset((model.exclude_signature[i] >> 16, model.exclude_signature[i] & 0xFFFF))
-                for i in range(model.nexclude)}
+    assert all(
+        model.geom_contype[g] == 1 and model.geom_conaffinity[g] == 1
+        for g in range(model.ngeom)
+        if model.geom_contype[g] or model.geom_conaffinity[g]
+    )
+    excluded = {
+        frozenset((model.exclude_signature[i] >> 16, model.exclude_signature[i] & 0xFFFF))
+        for i in range(model.nexclude)
+    }
     assert len(excluded) == 4
     counts = {"body-body": 0, "body-hand": 0, "hand-hand": 0}
     for i, a in enumerate(geoms):
-        for b in geoms[i + 1:]:
+        for b in geoms[i + 1 :]:
             body_a, body_b = model.geom_bodyid[a], model.geom_bodyid[b]
-            if (body_a == body_b or model.body_parentid[body_a] == body_b or model.body_parentid[body_b] == body_a
-                    or frozenset((body_a, body_b)) in excluded):
+            if (
+                body_a == body_b
+                or model.body_parentid[body_a] == body_b
+                or model.body_parentid[body_b] == body_a
+                or frozenset((body_a, body_b)) in excluded
+            ):
                 continue
             hands = sum(collision.is_hand(model.body(body).name) for body in (body_a, body_b))
             counts[("body-body", "body-hand", "hand-hand")[hands]] += 1
@@ -529,8 +741,9 @@ def test_contact_parameters_per_group():
     for g in _robot_collision_geoms(model):
         hand = collision.is_hand(model.body(model.geom_bodyid[g]).name)
         np.testing.assert_allclose(model.geom_solref[g], (0.005, 1.0) if hand else (0.02, 1.0))
-        np.testing.assert_allclose(model.geom_solimp[g], (0.5, 0.99, 0.0001, 0.5, 2.0) if hand
-                                   else (0.9, 0.95, 0.001, 0.5, 2.0))
+        np.testing.assert_allclose(
+            model.geom_solimp[g], (0.5, 0.99, 0.0001, 0.5, 2.0) if hand else (0.9, 0.95, 0.001, 0.5, 2.0)
+        )
         np.testing.assert_allclose(model.geom_friction[g], (1.0, 0.005, 0.0001))
         assert model.geom_condim[g] == 3 and model.geom_margin[g] == 0.0
 
@@ -548,7 +761,7 @@ def test_collision_geoms_are_the_packaged_hulls():
         mesh = model.geom_dataid[g]
         start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
         assert count == len(hull.vertices)
-        vertices = model.mesh_vert[start:start + count].astype(float)
+        vertices = model.mesh_vert[start : start + count].astype(float)
         compiled = vertices @ _rotation(model.geom_quat[g]).T + model.geom_pos[g]
         packaged = hull.vertices.astype(float) @ _rotation(hull.quat).T + np.asarray(hull.pos)
         np.testing.assert_allclose(compiled, packaged, atol=1e-7)
@@ -566,7 +779,7 @@ def test_tight_mesh_bounds_find_the_same_contacts():
     for g in np.flatnonzero(meshes):
         mesh = env.model.geom_dataid[g]
         start = env.model.mesh_vertadr[mesh]
-        vertices = env.model.mesh_vert[start:start + env.model.mesh_vertnum[mesh]].astype(float)
+        vertices = env.model.mesh_vert[start : start + env.model.mesh_vertnum[mesh]].astype(float)
         assert env.model.geom_rbound[g] >= np.linalg.norm(vertices, axis=1).max()
     data = mujoco.MjData(loose)
     env.reset(seed=1)
@@ -635,8 +848,14 @@ def test_feet_sole_and_sites():
 
 def test_capsule_fit_rule():
     """Longest axis of the geom-frame box, its full length, mean radius (smaller one for a flat section)."""
-    hull = {"geom_pos": [0.1, 0.0, 0.0], "geom_quat": [1.0, 0.0, 0.0, 0.0], "center": [0.0, 0.0, 0.02],
-            "half": [0.03, 0.05, 0.2], "body_min": [0, 0, 0], "body_max": [0, 0, 0]}
+    hull = {
+        "geom_pos": [0.1, 0.0, 0.0],
+        "geom_quat": [1.0, 0.0, 0.0, 0.0],
+        "center": [0.0, 0.0, 0.02],
+        "half": [0.03, 0.05, 0.2],
+        "body_min": [0, 0, 0],
+        "body_max": [0, 0, 0],
+    }
     capsule = collision.hull_capsule(hull)
     assert capsule.type == "capsule"
     np.testing.assert_allclose(capsule.size[:2], (0.04, 0.16))
@@ -690,21 +909,32 @@ def _surface_z(env: H1HandEnv, x: float, y: float) -> float:
     env.data.qpos[0:2] = (-60.0, -60.0)
     mujoco.mj_forward(env.model, env.data)
     geom = np.array([-1], dtype=np.int32)
-    distance = mujoco.mj_ray(env.model, env.data, np.array([x, y, 10.0]), np.array([0.0, 0.0, -1.0]),
-                             None, 1, -1, geom)
+    distance = mujoco.mj_ray(env.model, env.data, np.array([x, y, 10.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geom)
     return 10.0 - distance
 
 
-@pytest.mark.parametrize("task,points", [
-    ("hurdle", [((7.0, 0.0), 0.375), ((70.0, 4.0), 0.375), ((10.0, 0.0), 0.0), ((10.0, 4.6), 2.0)]),
-    ("stair", [((0.6, 0.0), 0.18), ((1.2, 0.0), 0.36), ((3.2, 4.9), 0.9), ((6.2, 0.0), 0.0), ((23.8, 0.0), 0.18)]),
-    # the slide: 0.35 slope up from x = 0.3 to a 1.75 m ridge at 5.3, down to the floor at 10.3, repeated
-    ("slide", [((2.8, 0.0), 0.875), ((5.3, 0.0), 1.75), ((7.8, 3.0), 0.875), ((10.3, 0.0), 0.0),
-               ((85.3, 0.0), 1.75), ((90.5, 0.0), 0.0)]),
-    ("crawl", [((10.0, 0.0), 1.55), ((1.0, 0.0), 0.0), ((10.0, 1.3), 1.55)]),
-    ("maze", [((0.0, 0.0), 0.0), ((1.5, 1.5), 1.2), ((4.5, 4.5), 1.2), ((6.0, 3.0), 0.0)]),
-    ("pole", [((1.0, 0.75), 2.0), ((2.0, 0.0), 2.0), ((1.5, 0.0), 0.0), ((20.0, 3.1), 2.0)]),
-])
+@pytest.mark.parametrize(
+    "task,points",
+    [
+        ("hurdle", [((7.0, 0.0), 0.375), ((70.0, 4.0), 0.375), ((10.0, 0.0), 0.0), ((10.0, 4.6), 2.0)]),
+        ("stair", [((0.6, 0.0), 0.18), ((1.2, 0.0), 0.36), ((3.2, 4.9), 0.9), ((6.2, 0.0), 0.0), ((23.8, 0.0), 0.18)]),
+        # the slide: 0.35 slope up from x = 0.3 to a 1.75 m ridge at 5.3, down to the floor at 10.3, repeated
+        (
+            "slide",
+            [
+                ((2.8, 0.0), 0.875),
+                ((5.3, 0.0), 1.75),
+                ((7.8, 3.0), 0.875),
+                ((10.3, 0.0), 0.0),
+                ((85.3, 0.0), 1.75),
+                ((90.5, 0.0), 0.0),
+            ],
+        ),
+        ("crawl", [((10.0, 0.0), 1.55), ((1.0, 0.0), 0.0), ((10.0, 1.3), 1.55)]),
+        ("maze", [((0.0, 0.0), 0.0), ((1.5, 1.5), 1.2), ((4.5, 4.5), 1.2), ((6.0, 3.0), 0.0)]),
+        ("pole", [((1.0, 0.75), 2.0), ((2.0, 0.0), 2.0), ((1.5, 0.0), 0.0), ((20.0, 3.1), 2.0)]),
+    ],
+)
 def test_scene_surfaces(task, points):
     env = make(task)
     for (x, y), height in points:

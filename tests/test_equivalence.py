@@ -107,8 +107,7 @@ def test_batched_planning_equals_planning_each_env_alone(world_model, monkeypatc
         return out.reshape(shape)
 
     monkeypatch.setattr(world_model, "random_q_heads", lambda n=2: th.tensor([0, 1]))
-    monkeypatch.setattr(world_model, "policy", lambda z, eps=None: type(
-        "P", (), {"action": th.tanh(z[..., :3])})())
+    monkeypatch.setattr(world_model, "policy", lambda z, eps=None: type("P", (), {"action": th.tanh(z[..., :3])})())
     monkeypatch.setattr(th, "randn", fixed_randn)
     env = None
     batched = plan(world_model, z, th.zeros(2, 3, 3), config)

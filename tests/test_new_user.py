@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -27,13 +26,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Small enough for subprocess tests: one MPPI iteration, a short seed phase.
 SUBPROC_KWARGS = dict(
-    learning_starts=100, pretrain_steps=10, batch_size=16, buffer_size=2000, num_samples=16, num_elites=4,
-    num_pi_trajs=2, iterations=1, policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
+    learning_starts=100,
+    pretrain_steps=10,
+    batch_size=16,
+    buffer_size=2000,
+    num_samples=16,
+    num_elites=4,
+    num_pi_trajs=2,
+    iterations=1,
+    policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
 )
 
 
-@pytest.mark.parametrize(("env_id", "discount"),
-                         [("cartpole-swingup", 0.99), ("h1hand-stand", 0.995), ("Pendulum-v1", 0.975)])
+@pytest.mark.parametrize(
+    ("env_id", "discount"), [("cartpole-swingup", 0.99), ("h1hand-stand", 0.995), ("Pendulum-v1", 0.975)]
+)
 def test_subproc_vec_env_learns(env_id, discount):
     env = make_vec_env(env_id, n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
     try:
@@ -65,8 +72,11 @@ def test_continue_a_loaded_model_without_its_replay_buffer(tmp_path, tiny_kwargs
 def test_preset_with_explicit_overrides():
     model = TDMPCPC2("Pendulum-v1", preset="cpu-demo")
     demo = PRESETS["cpu-demo"]
-    assert (model.batch_size, model.num_samples, model.pretrain_steps) == (64, 64, 300) == tuple(
-        demo[k] for k in ("batch_size", "num_samples", "pretrain_steps"))
+    assert (
+        (model.batch_size, model.num_samples, model.pretrain_steps)
+        == (64, 64, 300)
+        == tuple(demo[k] for k in ("batch_size", "num_samples", "pretrain_steps"))
+    )
     assert model.policy.size.latent_dim == 32 and model.planner_config.iterations == 3
     # Explicit keywords win, even when equal to the constructor's default; policy_kwargs merge key by key.
     model = TDMPC2("Pendulum-v1", preset="cpu-demo", batch_size=256, policy_kwargs=dict(num_q=3))
@@ -148,15 +158,18 @@ def test_a_foreign_envs_package_is_refused_with_both_paths(tmp_path):
     assert result.returncode != 0
     error = result.stderr.strip().splitlines()[-1]
     mine, ours = (tmp_path / "envs").resolve(), ROOT / "envs"
-    assert error.startswith(f"ImportError: Another module named 'envs' ({mine}) shadows sb3_tdmpc_pc2's "
-                            f"environment package ({ours})") and "Rename your 'envs' folder" in error
+    assert (
+        error.startswith(
+            f"ImportError: Another module named 'envs' ({mine}) shadows sb3_tdmpc_pc2's environment package ({ours})"
+        )
+        and "Rename your 'envs' folder" in error
+    )
 
 
 def test_module_qualified_ids_need_no_import():
     """Gymnasium >= 1.0 has no plugin entry points: ``"envs:ID"`` imports our package as it makes the env."""
     code = "import gymnasium as gym; env = gym.make('envs:h1hand-run'); print(env.spec.id, env.observation_space.shape)"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                            cwd=ROOT)
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert result.stdout.split() == ["h1hand-run", "(151,)"]
 
 
@@ -167,9 +180,16 @@ def test_renderers_are_released_at_exit_without_close(order):
         pytest.skip(gl_backend_error())
     code = "import gymnasium as gym, envs\n" + "".join(
         f"e{i} = gym.make({env_id!r}, render_mode='rgb_array'); e{i}.reset(seed=0); print(e{i}.render().shape)\n"
-        for i, env_id in enumerate(order))
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                            cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"})
+        for i, env_id in enumerate(order)
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
     assert result.returncode == 0 and len(result.stdout.splitlines()) == 2
     assert "EGLError" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr[-2000:]
 
@@ -181,7 +201,12 @@ def test_readme_paths_resolve_in_a_clone():
     text = (ROOT / "README.md").read_text()
     assert "../" not in text  # nothing outside the repository
     paths = repository_paths(text)
-    assert {"zoo_configs/tdmpcpc2.yml", "envs/h1hand/figures.json", "BENCHMARKS.md", "sb3_tdmpc_pc2/presets.py"} <= paths
+    assert {
+        "zoo_configs/tdmpcpc2.yml",
+        "envs/h1hand/figures.json",
+        "BENCHMARKS.md",
+        "sb3_tdmpc_pc2/presets.py",
+    } <= paths
     assert [path for path in sorted(paths) if not (ROOT / path).exists()] == []
     docs = set().union(*(repository_paths(page.read_text()) for page in DOCS_PAGES))
     assert {"zoo_configs/cpu_small", "envs/h1hand/figures.json", "sb3_tdmpc_pc2/losses.py"} <= docs
@@ -191,8 +216,10 @@ def test_readme_paths_resolve_in_a_clone():
 # ---------------------------------------------------------------------------------------------- issue 20
 def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
     # The issue's call: 300 steps of buffer for windows of 3 + 512 steps; it used to learn 600 steps with 0 updates.
-    message = (r"batch_size=512 needs 515 steps \(horizon 3 \+ batch_size / n_envs\), but buffer_size=300 keeps 300, "
-               r"so no update would ever run\. Use buffer_size >= 515 or batch_size <= 297\.")
+    message = (
+        r"batch_size=512 needs 515 steps \(horizon 3 \+ batch_size / n_envs\), but buffer_size=300 keeps 300, "
+        r"so no update would ever run\. Use buffer_size >= 515 or batch_size <= 297\."
+    )
     with pytest.raises(ValueError, match=message):
         TDMPCPC2(
             "Pendulum-v1", preset="cpu-demo", buffer_size=300, batch_size=512, learning_starts=200, pretrain_steps=5
@@ -200,8 +227,10 @@ def test_a_batch_that_never_fits_the_buffer_is_refused(tmp_path, tiny_kwargs):
     # Fits with one env, not with 8: each env's stream keeps buffer_size // n_envs steps.
     kwargs = {**tiny_kwargs, "buffer_size": 30}  # batch_size 16, horizon 3
     TDMPCPC2("Pendulum-v1", **kwargs).save(tmp_path / "m")
-    eight = (r"batch_size=16 needs 5 steps per env \(n_envs=8\) .* but buffer_size=30 keeps 4 per env \(n_envs=8\), .* "
-             r"Use buffer_size >= 40 or batch_size <= 8 or fewer envs\.")
+    eight = (
+        r"batch_size=16 needs 5 steps per env \(n_envs=8\) .* but buffer_size=30 keeps 4 per env \(n_envs=8\), .* "
+        r"Use buffer_size >= 40 or batch_size <= 8 or fewer envs\."
+    )
     with pytest.raises(ValueError, match=eight):
         TDMPCPC2.load(tmp_path / "m.zip", env=make_vec_env("Pendulum-v1", n_envs=8))
     predictor = TDMPCPC2.load(tmp_path / "m.zip", buffer_size=1)  # SB3's idiom to load for predict only: no env
@@ -228,24 +257,31 @@ def test_h1hand_renders_headless_in_a_fresh_process():
 
     if not (ctypes.util.find_library("EGL") or ctypes.util.find_library("OSMesa")):
         pytest.skip("neither libEGL nor libOSMesa is installed (apt libegl1 or libosmesa6)")
-    code = ("import os, sys, gymnasium as gym, envs\n"
-            "env = gym.make('h1hand-run', render_mode='rgb_array', width=64, height=48)\n"
-            "env.reset(seed=0)\n"
-            "frame = env.render()\n"
-            "print(frame.shape, frame.std() > 0, os.environ['MUJOCO_GL'], 'dm_control' in sys.modules)\n")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
-                            env=_headless_child_env())
+    code = (
+        "import os, sys, gymnasium as gym, envs\n"
+        "env = gym.make('h1hand-run', render_mode='rgb_array', width=64, height=48)\n"
+        "env.reset(seed=0)\n"
+        "frame = env.render()\n"
+        "print(frame.shape, frame.std() > 0, os.environ['MUJOCO_GL'], 'dm_control' in sys.modules)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT, env=_headless_child_env()
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     shape, varied, backend, dm_control = result.stdout.strip().rsplit(" ", 3)
     assert (shape, varied, dm_control) == ("(48, 64, 3)", "True", "False") and backend in ("egl", "osmesa")
 
     # mujoco imported first chose GLFW (a display): a clear error with the fix, not mujoco's FatalError.
     code = "import mujoco\n" + code
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
-                            env=_headless_child_env())
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT, env=_headless_child_env()
+    )
     assert result.returncode != 0
-    assert result.stderr.strip().splitlines()[-1].startswith(
-        "RuntimeError: mujoco was imported before a headless OpenGL backend was chosen"), result.stderr[-2000:]
+    assert (
+        result.stderr.strip()
+        .splitlines()[-1]
+        .startswith("RuntimeError: mujoco was imported before a headless OpenGL backend was chosen")
+    ), result.stderr[-2000:]
     assert "Set MUJOCO_GL=egl (or osmesa) before Python starts" in result.stderr
 
 
@@ -254,17 +290,26 @@ def test_unknown_keywords_name_the_class_and_the_closest_names(tmp_path, tiny_kw
 
     with pytest.raises(TypeError, match=r"^TDMPCPC2 got an unknown keyword 'horizn'\. Did you mean 'horizon'\?$"):
         TDMPCPC2("Pendulum-v1", horizn=3)
-    with pytest.raises(UnknownKeywordError, match=r"^TDMPC2 got an unknown keyword 'prior_cof'\. Did you mean "
-                                                  r"'prior_coef' or 'reward_coef'\?"):
+    with pytest.raises(
+        UnknownKeywordError,
+        match=r"^TDMPC2 got an unknown keyword 'prior_cof'\. Did you mean "
+        r"'prior_coef' or 'reward_coef'\?",
+    ):
         TDMPC2("Pendulum-v1", preset="cpu-demo", prior_cof=0.5)
-    with pytest.raises(UnknownKeywordError, match=r"'latent_dim': it is a key of policy_kwargs; pass "
-                                                  r"policy_kwargs=dict\(latent_dim=\.\.\.\)"):
+    with pytest.raises(
+        UnknownKeywordError,
+        match=r"'latent_dim': it is a key of policy_kwargs; pass "
+        r"policy_kwargs=dict\(latent_dim=\.\.\.\)",
+    ):
         TDMPCPC2("Pendulum-v1", latent_dim=32)
     with pytest.raises(UnknownKeywordError, match=r"'zzz'; its keywords are awac_lambda, batch_size, .*, vmin\.$"):
         TDMPCPC2("Pendulum-v1", zzz=1)
     TDMPCPC2("Pendulum-v1", **tiny_kwargs).save(tmp_path / "m")
-    with pytest.raises(UnknownKeywordError, match=r"^TDMPCPC2\.load got an unknown keyword 'lerning_starts'\. "
-                                                  r"Did you mean 'learning_starts' or 'learning_rate'\?$"):
+    with pytest.raises(
+        UnknownKeywordError,
+        match=r"^TDMPCPC2\.load got an unknown keyword 'lerning_starts'\. "
+        r"Did you mean 'learning_starts' or 'learning_rate'\?$",
+    ):
         TDMPCPC2.load(tmp_path / "m.zip", lerning_starts=10)
     assert TDMPCPC2.load(tmp_path / "m.zip", learning_starts=10, device="cpu").learning_starts == 10
 

@@ -25,7 +25,12 @@ from sb3_tdmpc_pc2.world_model import WorldModel, resolve_model_size
 H, B, OBS, ACT, LATENT = 2, 6, 4, 3, 16
 RHO = np.array([1.0, 0.5])  # rho^t, rho = 0.5
 TINY = dict(
-    model_size=1, batch_size=16, num_samples=16, num_elites=4, num_pi_trajs=2, iterations=1,
+    model_size=1,
+    batch_size=16,
+    num_samples=16,
+    num_elites=4,
+    num_pi_trajs=2,
+    iterations=1,
     policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
 )
 
@@ -84,8 +89,9 @@ def test_tdmpc2_objective_is_the_q_term_of_the_constrained_one(world_model, batc
 def test_behaviour_cloning_equals_hand_computation(world_model, batch):
     latents, actions, _, _, eps = batch
     th.manual_seed(5)
-    loss = behaviour_cloning_policy_loss(world_model, latents, actions, fixed_scale(1.0), entropy_coef=0.1,
-                                         prior_coef=2.5, eps=eps)
+    loss = behaviour_cloning_policy_loss(
+        world_model, latents, actions, fixed_scale(1.0), entropy_coef=0.1, prior_coef=2.5, eps=eps
+    )
     th.manual_seed(5)
     reference_q = tdmpc2_policy_loss(world_model, latents, fixed_scale(1.0), entropy_coef=0.1, eps=eps).total.item()
     pi_action = world_model.policy(latents, eps).action.detach().numpy().astype(np.float64)
@@ -196,8 +202,9 @@ def test_each_objective_trains_and_logs(objective, tmp_path):
     from stable_baselines3.common.logger import configure
 
     env = gym.make("Pendulum-v1", max_episode_steps=50)
-    model = TDMPCPC2(env, policy_objective=objective, learning_starts=100, pretrain_steps=5, discount=0.9, seed=0,
-                     **TINY)
+    model = TDMPCPC2(
+        env, policy_objective=objective, learning_starts=100, pretrain_steps=5, discount=0.9, seed=0, **TINY
+    )
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(160, log_interval=1)
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
@@ -223,8 +230,9 @@ class _Recorder:
 
     def __call__(self, obs, *args, use_planner=None, **kwargs):
         decision = self._act(obs, *args, use_planner=use_planner, **kwargs)
-        self.calls.append((use_planner is not False, obs.shape[0], decision.mean.numpy().copy(),
-                           decision.std.numpy().copy()))
+        self.calls.append(
+            (use_planner is not False, obs.shape[0], decision.mean.numpy().copy(), decision.std.numpy().copy())
+        )
         return decision
 
 
@@ -234,8 +242,7 @@ def test_nominal_policy_collects_whole_episodes_and_stores_its_gaussian(tmp_path
     from stable_baselines3.common.logger import configure
 
     env = make_vec_env("Pendulum-v1", n_envs=2, seed=0, env_kwargs=dict(max_episode_steps=20))
-    model = TDMPCPC2(env, nominal_policy_prob=0.5, learning_starts=40, pretrain_steps=2, discount=0.9, seed=3,
-                     **TINY)
+    model = TDMPCPC2(env, nominal_policy_prob=0.5, learning_starts=40, pretrain_steps=2, discount=0.9, seed=3, **TINY)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     recorder = _Recorder(model.policy)
     model.policy.act = recorder

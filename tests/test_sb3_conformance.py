@@ -48,8 +48,17 @@ def test_learn_with_callbacks_progress_bar_and_csv_logger(tmp_path, tiny_kwargs)
     assert os.path.exists(tmp_path / "eval" / "evaluations.npz")
     assert os.path.exists(tmp_path / "ckpt" / "tdmpc_200_steps.zip")
     header = (tmp_path / "log" / "progress.csv").read_text().splitlines()[0].split(",")
-    for key in ["train/consistency_loss", "train/reward_loss", "train/value_loss", "train/pi_loss",
-                "train/prior_loss", "train/prior_active", "train/q_scale", "train/grad_norm", "rollout/plan_std"]:
+    for key in [
+        "train/consistency_loss",
+        "train/reward_loss",
+        "train/value_loss",
+        "train/pi_loss",
+        "train/prior_loss",
+        "train/prior_active",
+        "train/q_scale",
+        "train/grad_norm",
+        "rollout/plan_std",
+    ]:
         assert key in header, key
     # 10 pretraining updates at the first update, then one per step: 300 steps after the seed phase.
     assert model._n_updates == 10 + 299

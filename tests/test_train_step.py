@@ -19,9 +19,18 @@ def _model(compile=False, **kwargs):
     th.manual_seed(0)
     np.random.seed(0)
     model = TDMPCPC2(
-        SyntheticEnv(5, 2), learning_starts=0, buffer_size=4096, batch_size=16, seed=0, discount=0.99,
-        num_samples=32, num_elites=4, num_pi_trajs=2, iterations=2,
-        policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=compile), **kwargs,
+        SyntheticEnv(5, 2),
+        learning_starts=0,
+        buffer_size=4096,
+        batch_size=16,
+        seed=0,
+        discount=0.99,
+        num_samples=32,
+        num_elites=4,
+        num_pi_trajs=2,
+        iterations=2,
+        policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=compile),
+        **kwargs,
     )
     _fill(model.replay_buffer, 200)
     return model
@@ -40,8 +49,10 @@ def _eager_figures():
     stats = [model._update(16) for _ in range(3)]
     params = {name: float(p.detach().double().sum()) for name, p in model.policy.world_model.named_parameters()}
     return {
-        "plan_action": stochastic.action.tolist(), "plan_mean": stochastic.mean.tolist(),
-        "plan_std": stochastic.std.tolist(), "deterministic_action": deterministic.action.tolist(),
+        "plan_action": stochastic.action.tolist(),
+        "plan_mean": stochastic.mean.tolist(),
+        "plan_std": stochastic.std.tolist(),
+        "deterministic_action": deterministic.action.tolist(),
         "update_stats": {key: float(value) for key, value in stats[-1].items()},
         "param_sums": params,
     }
@@ -161,9 +172,15 @@ def test_unsupported_optimiser_settings_keep_the_eager_update():
     assert not fused_adam_supported(th.optim.Adam([th.nn.Parameter(th.zeros(1))], weight_decay=0.1))
     assert not fused_adam_supported(th.optim.Adam([th.nn.Parameter(th.zeros(1))], amsgrad=True))
     assert not fused_adam_supported(th.optim.SGD([th.nn.Parameter(th.zeros(1))], lr=0.1))
-    model = TDMPCPC2(SyntheticEnv(5, 2), learning_starts=0, buffer_size=500, batch_size=16,
-                     policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=True,
-                                        optimizer_kwargs=dict(weight_decay=1e-3)))
+    model = TDMPCPC2(
+        SyntheticEnv(5, 2),
+        learning_starts=0,
+        buffer_size=500,
+        batch_size=16,
+        policy_kwargs=dict(
+            latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=True, optimizer_kwargs=dict(weight_decay=1e-3)
+        ),
+    )
     assert model._fused_step is None  # compiled losses, torch's Adam
     default = _model(compile=True)
     assert default._fused_step is not None

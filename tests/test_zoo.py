@@ -22,15 +22,33 @@ from rl_zoo3.utils import ALGOS  # noqa: E402
 
 ENV = "cartpole-balance"  # a DMControl ID: 5-d observations, 1-d actions, 500 steps
 TINY = [
-    "learning_starts:100", "pretrain_steps:10", "batch_size:16", "buffer_size:2000", "num_samples:16",
-    "num_elites:4", "num_pi_trajs:2", "iterations:2", "policy_kwargs:dict(latent_dim=16,mlp_dim=32,enc_dim=32,num_q=2)",
+    "learning_starts:100",
+    "pretrain_steps:10",
+    "batch_size:16",
+    "buffer_size:2000",
+    "num_samples:16",
+    "num_elites:4",
+    "num_pi_trajs:2",
+    "iterations:2",
+    "policy_kwargs:dict(latent_dim=16,mlp_dim=32,enc_dim=32,num_q=2)",
 ]
 COMMON = ["--seed", "0", "--num-threads", "1", "--verbose", "0"]
 ALGO_NAMES = ("tdmpcpc2", "tdmpc2", "sac", "ppo")
 H1HAND = [
-    "h1hand-stand", "h1hand-walk", "h1hand-run", "h1hand-reach", "h1hand-hurdle", "h1hand-crawl", "h1hand-maze",
-    "h1hand-sit_simple", "h1hand-sit_hard", "h1hand-balance_simple", "h1hand-balance_hard", "h1hand-stair",
-    "h1hand-slide", "h1hand-pole",
+    "h1hand-stand",
+    "h1hand-walk",
+    "h1hand-run",
+    "h1hand-reach",
+    "h1hand-hurdle",
+    "h1hand-crawl",
+    "h1hand-maze",
+    "h1hand-sit_simple",
+    "h1hand-sit_hard",
+    "h1hand-balance_simple",
+    "h1hand-balance_hard",
+    "h1hand-stair",
+    "h1hand-slide",
+    "h1hand-pole",
 ]
 
 
@@ -76,9 +94,17 @@ def vec_envs():
 
 
 ENTRIES = [
-    pytest.param(algo, env_id, marks=() if env_id in gym.registry else pytest.mark.skip(
-        reason=f"{env_id} is not registered yet (the h1hand suite is built elsewhere)"), id=f"{algo}-{env_id}")
-    for algo in ALGO_NAMES for env_id in load_config(algo) if env_id != "default"
+    pytest.param(
+        algo,
+        env_id,
+        marks=()
+        if env_id in gym.registry
+        else pytest.mark.skip(reason=f"{env_id} is not registered yet (the h1hand suite is built elsewhere)"),
+        id=f"{algo}-{env_id}",
+    )
+    for algo in ALGO_NAMES
+    for env_id in load_config(algo)
+    if env_id != "default"
 ]
 
 
@@ -103,11 +129,40 @@ def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
     logs = tmp_path / "logs"
     value_bias = f"dict(eval_freq=250, n_eval_episodes=1, log_path='{tmp_path}')"
     callback = f"callback:[{{'sb3_tdmpc_pc2.callbacks.ValueBiasCallback': {value_bias}}}]"
-    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "300", "-f", str(logs), "--eval-freq", "250",
-          "--eval-episodes", "1", "--save-freq", "200", *COMMON, "--hyperparams", *TINY, callback])
+    main(
+        [
+            "train",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            ENV,
+            "-n",
+            "300",
+            "-f",
+            str(logs),
+            "--eval-freq",
+            "250",
+            "--eval-episodes",
+            "1",
+            "--save-freq",
+            "200",
+            *COMMON,
+            "--hyperparams",
+            *TINY,
+            callback,
+        ]
+    )
     run = logs / "tdmpcpc2" / f"{ENV}_1"
-    for name in [f"{ENV}.zip", "best_model.zip", "evaluations.npz", "rl_model_200_steps.zip", "0.monitor.csv",
-                 f"{ENV}/config.yml", f"{ENV}/args.yml", f"{ENV}/command.txt"]:
+    for name in [
+        f"{ENV}.zip",
+        "best_model.zip",
+        "evaluations.npz",
+        "rl_model_200_steps.zip",
+        "0.monitor.csv",
+        f"{ENV}/config.yml",
+        f"{ENV}/args.yml",
+        f"{ENV}/command.txt",
+    ]:
         assert (run / name).is_file(), name
     config = yaml.load((run / ENV / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(config)["scale_threshold"] == 2.0 and dict(config)["num_samples"] == 16  # ours + the overrides
@@ -117,8 +172,25 @@ def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
     assert model.num_timesteps == 300 and model.policy.size.latent_dim == 16
 
     capsys.readouterr()
-    main(["enjoy", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "505", "--no-render",
-          "--deterministic", "--num-threads", "1", "--reward-log", str(tmp_path / "enjoy")])
+    main(
+        [
+            "enjoy",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            ENV,
+            "-f",
+            str(logs),
+            "-n",
+            "505",
+            "--no-render",
+            "--deterministic",
+            "--num-threads",
+            "1",
+            "--reward-log",
+            str(tmp_path / "enjoy"),
+        ]
+    )
     assert f"tdmpcpc2/{ENV}_1/{ENV}.zip" in capsys.readouterr().out
     episodes = (tmp_path / "enjoy" / "0.monitor.csv").read_text().splitlines()[2:]
     assert len(episodes) == 1 and episodes[0].split(",")[1] == "500"  # one full episode of the loaded agent
@@ -128,17 +200,53 @@ def test_train_and_enjoy_tdmpcpc2_with_value_bias_callback(tmp_path, capsys):
 
     if gl_backend_error() is not None:
         pytest.skip(gl_backend_error())
-    main(["record_video", "--algo", "tdmpcpc2", "--env", ENV, "-f", str(logs), "-n", "20", "--deterministic",
-          "--num-threads", "1", "-o", str(tmp_path / "video")])
+    main(
+        [
+            "record_video",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            ENV,
+            "-f",
+            str(logs),
+            "-n",
+            "20",
+            "--deterministic",
+            "--num-threads",
+            "1",
+            "-o",
+            str(tmp_path / "video"),
+        ]
+    )
     assert len(list((tmp_path / "video").glob(f"final-model-tdmpcpc2-{ENV}-step-0-to-step-20.mp4"))) == 1
 
 
 def test_train_sac_from_our_config_through_the_module_entry_point(tmp_path):
     logs = tmp_path / "logs"
     subprocess.run(
-        [sys.executable, "-m", "sb3_tdmpc_pc2.zoo", "train", "--algo", "sac", "--env", ENV, "-n", "300",
-         "-f", str(logs), "--eval-freq", "-1", *COMMON, "--hyperparams", "learning_starts:100", "batch_size:32"],
-        check=True, cwd=Path(__file__).parents[1], capture_output=True,
+        [
+            sys.executable,
+            "-m",
+            "sb3_tdmpc_pc2.zoo",
+            "train",
+            "--algo",
+            "sac",
+            "--env",
+            ENV,
+            "-n",
+            "300",
+            "-f",
+            str(logs),
+            "--eval-freq",
+            "-1",
+            *COMMON,
+            "--hyperparams",
+            "learning_starts:100",
+            "batch_size:32",
+        ],
+        check=True,
+        cwd=Path(__file__).parents[1],
+        capture_output=True,
     )
     run = logs / "sac" / f"{ENV}_1"
     assert (run / f"{ENV}.zip").is_file() and (run / "0.monitor.csv").is_file()
@@ -148,10 +256,38 @@ def test_train_sac_from_our_config_through_the_module_entry_point(tmp_path):
 
 def test_optimize_two_trials_on_sqlite(tmp_path, capsys):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
-    main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "-n", "250", "-f", str(tmp_path / "logs"),
-          "--optimize", "--n-trials", "2", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots",
-          "--storage", storage, "--study-name", "tiny", "--sampler", "random", "--pruner", "none", *COMMON,
-          "--hyperparams", *TINY])
+    main(
+        [
+            "train",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            "Pendulum-v1",
+            "-n",
+            "250",
+            "-f",
+            str(tmp_path / "logs"),
+            "--optimize",
+            "--n-trials",
+            "2",
+            "--n-evaluations",
+            "1",
+            "--eval-episodes",
+            "1",
+            "--no-optim-plots",
+            "--storage",
+            storage,
+            "--study-name",
+            "tiny",
+            "--sampler",
+            "random",
+            "--pruner",
+            "none",
+            *COMMON,
+            "--hyperparams",
+            *TINY,
+        ]
+    )
     study = optuna.load_study(study_name="tiny", storage=storage)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) == 2 and all(np.isfinite(t.value) and t.value < 0 for t in complete)
@@ -177,11 +313,36 @@ def test_optimize_two_trials_on_sqlite(tmp_path, capsys):
 
     # Train with a stored trial's parameters (rl-zoo3 converts them back with our converter).
     population = [arg for arg in TINY if arg.split(":")[0] not in ("num_samples", "num_elites", "num_pi_trajs")]
-    main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "-n", "120", "-f", str(tmp_path / "logs"),
-          "--eval-freq", "-1", "--storage", storage, "--study-name", "tiny", "--trial-id", "1", *COMMON,
-          "--hyperparams", *population])
-    config = dict(yaml.load(next((tmp_path / "logs").glob("tdmpcpc2/Pendulum-v1_*/Pendulum-v1/config.yml")).read_text(),
-                            Loader=yaml.UnsafeLoader))
+    main(
+        [
+            "train",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            "Pendulum-v1",
+            "-n",
+            "120",
+            "-f",
+            str(tmp_path / "logs"),
+            "--eval-freq",
+            "-1",
+            "--storage",
+            storage,
+            "--study-name",
+            "tiny",
+            "--trial-id",
+            "1",
+            *COMMON,
+            "--hyperparams",
+            *population,
+        ]
+    )
+    config = dict(
+        yaml.load(
+            next((tmp_path / "logs").glob("tdmpcpc2/Pendulum-v1_*/Pendulum-v1/config.yml")).read_text(),
+            Loader=yaml.UnsafeLoader,
+        )
+    )
     trial = study.trials[1].params
     assert config["num_samples"] == trial["num_samples"] and config["num_elites"] == trial["num_samples"] // 8
     assert config["prior_coef"] == pytest.approx(trial["prior_coef"])
@@ -192,8 +353,15 @@ def test_sampler_keeps_the_population_consistent():
 
     for trial_number in range(5):
         trial = optuna.trial.FixedTrial(
-            {"num_samples": [128, 256, 512][trial_number % 3], "learning_rate": 3e-4, "prior_coef": 1.0,
-             "scale_threshold": 2.0, "entropy_coef": 1e-4, "horizon": 3, "batch_size": 256}
+            {
+                "num_samples": [128, 256, 512][trial_number % 3],
+                "learning_rate": 3e-4,
+                "prior_coef": 1.0,
+                "scale_threshold": 2.0,
+                "entropy_coef": 1e-4,
+                "horizon": 3,
+                "batch_size": 256,
+            }
         )
         params = sample_tdmpc_params(trial, 1, 1, {})
         assert 1 <= params["num_elites"] <= params["num_samples"] and params["num_pi_trajs"] < params["num_samples"]
@@ -206,8 +374,27 @@ def test_sampler_keeps_the_population_consistent():
 def test_train_with_subprocess_envs(tmp_path):
     """``--vec-env subproc`` on a DMControl ID (whose spec has no time limit: it is read through the workers)."""
     logs = tmp_path / "logs"
-    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "300", "-f", str(logs), "--eval-freq", "-1",
-          "--vec-env", "subproc", *COMMON, "--hyperparams", *TINY, "n_envs:2"])
+    main(
+        [
+            "train",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            ENV,
+            "-n",
+            "300",
+            "-f",
+            str(logs),
+            "--eval-freq",
+            "-1",
+            "--vec-env",
+            "subproc",
+            *COMMON,
+            "--hyperparams",
+            *TINY,
+            "n_envs:2",
+        ]
+    )
     model = TDMPCPC2.load(logs / "tdmpcpc2" / f"{ENV}_1" / f"{ENV}.zip")
     assert model.num_timesteps == 300 and model.n_envs == 2 and model.gamma == pytest.approx(0.99)
 
@@ -245,8 +432,24 @@ def test_help_lists_the_subcommands(capsys):
 
 def test_enjoy_without_a_display_does_not_render(tmp_path, monkeypatch, capsys):
     logs = tmp_path / "logs"
-    main(["train", "--algo", "tdmpcpc2", "--env", ENV, "-n", "110", "-f", str(logs), "--eval-freq", "-1", *COMMON,
-          "--hyperparams", *TINY])
+    main(
+        [
+            "train",
+            "--algo",
+            "tdmpcpc2",
+            "--env",
+            ENV,
+            "-n",
+            "110",
+            "-f",
+            str(logs),
+            "--eval-freq",
+            "-1",
+            *COMMON,
+            "--hyperparams",
+            *TINY,
+        ]
+    )
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(sys, "platform", "linux")
@@ -260,8 +463,23 @@ def test_a_misspelt_config_key_is_named_without_a_traceback(tmp_path):
     conf = tmp_path / "tdmpcpc2.yml"
     conf.write_text("Pendulum-v1:\n  policy: TDMPCPolicy\n  n_timesteps: 100\n  prior_cof: 0.5\n")
     with pytest.raises(SystemExit) as exit_info:
-        main(["train", "--algo", "tdmpcpc2", "--env", "Pendulum-v1", "--conf-file", str(conf), "-f", str(tmp_path),
-              "--eval-freq", "-1", *COMMON])
+        main(
+            [
+                "train",
+                "--algo",
+                "tdmpcpc2",
+                "--env",
+                "Pendulum-v1",
+                "--conf-file",
+                str(conf),
+                "-f",
+                str(tmp_path),
+                "--eval-freq",
+                "-1",
+                *COMMON,
+            ]
+        )
     assert str(exit_info.value) == (
         "zoo: error: TDMPCPC2 got an unknown keyword 'prior_cof'. Did you mean 'prior_coef' or 'reward_coef'? "
-        f"Fix the key in the Pendulum-v1 entry of {conf}.")
+        f"Fix the key in the Pendulum-v1 entry of {conf}."
+    )

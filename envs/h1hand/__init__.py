@@ -19,8 +19,20 @@ import gymnasium as gym
 from gymnasium.envs.registration import EnvSpec
 
 TASK_NAMES = (
-    "stand", "walk", "run", "reach", "hurdle", "crawl", "maze", "sit_simple", "sit_hard",
-    "balance_simple", "balance_hard", "stair", "slide", "pole",
+    "stand",
+    "walk",
+    "run",
+    "reach",
+    "hurdle",
+    "crawl",
+    "maze",
+    "sit_simple",
+    "sit_hard",
+    "balance_simple",
+    "balance_hard",
+    "stair",
+    "slide",
+    "pole",
 )
 IMPLEMENTATION = "sb3_tdmpc_pc2"
 UPSTREAM_PACKAGE = "humanoid_bench"

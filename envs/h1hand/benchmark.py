@@ -23,6 +23,7 @@ import sys
 import time
 import types
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -32,9 +33,10 @@ from envs import h1hand
 from envs.h1hand import IMPLEMENTATION, TASK_NAMES, UPSTREAM_PACKAGE
 
 
-def steps_per_second(env_id: str, steps: int, seed: int = 0, **make_kwargs) -> tuple[float, float]:
+def steps_per_second(env_id: str, steps: int, seed: int = 0, **make_kwargs: Any) -> tuple[float, float]:
     """Control steps per CPU second and per wall-clock second of ``env_id`` under random actions."""
     env = gym.make(env_id, **make_kwargs)
+    assert isinstance(env.action_space, gym.spaces.Box)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(steps, *env.action_space.shape)).astype(np.float32)
     env.reset(seed=seed)
@@ -62,8 +64,9 @@ def import_upstream(path: Path) -> None:
     for package, submodule in (("jax", "jax.numpy"), ("flax", "flax.linen")):
         if package not in sys.modules and importlib.util.find_spec(package) is None:
             sys.modules[package], sys.modules[submodule] = types.ModuleType(package), types.ModuleType(submodule)
-    ours = {env_id: spec for env_id, spec in gym.registry.items()
-            if spec.kwargs.get("implementation") == IMPLEMENTATION}
+    ours = {
+        env_id: spec for env_id, spec in gym.registry.items() if spec.kwargs.get("implementation") == IMPLEMENTATION
+    }
     for env_id in ours:
         del gym.registry[env_id]
     try:
@@ -79,10 +82,18 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: no pinning)")
-    parser.add_argument("--collision", choices=("hull", "primitive"), default="hull",
-                        help="our robot's collision model (upstream's hulls, or the fitted primitives)")
-    parser.add_argument("--upstream-path", type=Path, default=None,
-                        help="folder holding HumanoidBench's humanoid_bench package: time upstream too")
+    parser.add_argument(
+        "--collision",
+        choices=("hull", "primitive"),
+        default="hull",
+        help="our robot's collision model (upstream's hulls, or the fitted primitives)",
+    )
+    parser.add_argument(
+        "--upstream-path",
+        type=Path,
+        default=None,
+        help="folder holding HumanoidBench's humanoid_bench package: time upstream too",
+    )
     args = parser.parse_args()
     unknown = sorted(set(args.tasks) - set(TASK_NAMES))
     if unknown:

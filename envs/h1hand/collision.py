@@ -43,8 +43,9 @@ COLLISION_MODELS = ("hull", "primitive")
 HAND_PREFIXES = ("lh_", "rh_")
 FOOT_BODIES = ("left_ankle_link", "right_ankle_link")
 BOX_HULL_BODIES = ("pelvis",)
-BODY_BOX_BODIES = tuple(f"{side}_{link}" for side in ("left", "right")
-                        for link in ("hip_roll_link", "hip_pitch_link", "knee_link"))
+BODY_BOX_BODIES = tuple(
+    f"{side}_{link}" for side in ("left", "right") for link in ("hip_roll_link", "hip_pitch_link", "knee_link")
+)
 FLAT_RATIO = 0.6  # cross-sections flatter than this (shorter / longer half-extent) are fitted by the smaller
 
 
@@ -74,8 +75,10 @@ def hulls() -> dict[str, Hull]:
     """The 28 hulls of ``collision_hulls.npz``, keyed by body (read once)."""
     with np.load(HULLS_PATH) as arrays:
         rows = zip(arrays["geom_body"], arrays["geom_mesh"], arrays["geom_pos"], arrays["geom_quat"], strict=True)
-        return {str(body): Hull(str(mesh), arrays[f"vertices/{mesh}"], _vec(pos), _quat(quat))
-                for body, mesh, pos, quat in rows}
+        return {
+            str(body): Hull(str(mesh), arrays[f"vertices/{mesh}"], _vec(pos), _quat(quat))
+            for body, mesh, pos, quat in rows
+        }
 
 
 def _quat_to_mat(quat: Any) -> np.ndarray:
@@ -87,15 +90,17 @@ def _quat_to_mat(quat: Any) -> np.ndarray:
 def _mat_to_quat(mat: np.ndarray) -> tuple[float, float, float, float]:
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.ascontiguousarray(mat).reshape(-1))
-    return tuple(float(q) for q in quat)  # type: ignore[return-value]
+    return _quat(quat)
 
 
 def _quat(values: Any) -> tuple[float, float, float, float]:
-    return tuple(float(v) for v in values)  # type: ignore[return-value]
+    w, x, y, z = (float(v) for v in values)  # exactly four: a short quaternion is an error
+    return w, x, y, z
 
 
 def _vec(values: Any) -> tuple[float, float, float]:
-    return tuple(float(v) for v in values)  # type: ignore[return-value]
+    x, y, z = (float(v) for v in values)
+    return x, y, z
 
 
 def hull_box(hull: dict[str, Any]) -> Primitive:
@@ -151,7 +156,7 @@ def foot_box(sole: dict[str, Any]) -> Primitive:
 def collision_primitive(geom: dict[str, Any], hulls: dict[str, dict[str, Any]], sole: dict[str, Any]) -> Primitive:
     """The primitive of one collision geom of the figures (``hulls``: the mesh hulls keyed by body)."""
     if geom["type"] != "mesh":
-        return Primitive(geom["type"], _vec(geom["size"]), _vec(geom["pos"]), tuple(geom["quat"]))  # type: ignore[arg-type]
+        return Primitive(geom["type"], _vec(geom["size"]), _vec(geom["pos"]), tuple(geom["quat"]))
     body = geom["body"]
     if body in FOOT_BODIES:
         return foot_box(sole)

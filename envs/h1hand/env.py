@@ -114,7 +114,9 @@ class H1HandEnv(gym.Env):
         d = self.data
         return np.concatenate([d.qpos, d.qvel, self.task.observation(d)]).astype(np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         noise = self.np_random.uniform(-self.reset_noise_scale, self.reset_noise_scale, self.model.nq)
@@ -124,7 +126,7 @@ class H1HandEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         return self._get_obs(), {"implementation": IMPLEMENTATION}
 
-    def step(self, action: np.ndarray):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         self.data.ctrl[:] = self.action_to_ctrl(action)
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         reward, info = self.task.reward(self.data)

@@ -77,22 +77,39 @@ def compact_collision(robot_model: dict[str, Any]) -> dict[str, Any]:
         "groups": {group: {f: _round(params[group][f]) for f in _CONTACT_FIELDS} for group in ("body", "hand")},
         "self_collision_pairs": robot_model["self_collision"]["allowed_geom_pairs"],
         "mesh_hulls": hulls,
-        "foot_sole": {"z": _round(sole[0]), "x": _round(sole[1:3]), "y": _round(sole[3:5]),
-                      "top": _round(robot_model["foot_hull"]["body_frame_max"][2])},
-        "site_sizes": {name: _round(site["size"]) for name, site in robot_model["sites"].items()
-                       if isinstance(site, dict)},  # the list also holds a scalar note
+        "foot_sole": {
+            "z": _round(sole[0]),
+            "x": _round(sole[1:3]),
+            "y": _round(sole[3:5]),
+            "top": _round(robot_model["foot_hull"]["body_frame_max"][2]),
+        },
+        "site_sizes": {
+            name: _round(site["size"]) for name, site in robot_model["sites"].items() if isinstance(site, dict)
+        },  # the list also holds a scalar note
     }
 
 
 # --- the scenes ---------------------------------------------------------------------------------------------------
-def _geom(name: str, kind: str, size: list[float], pos: list[float], quat: list[float] | None = None,
-          visual: bool = False) -> dict[str, Any]:
-    return {"name": name, "type": kind, "size": _round(size), "pos": _round(pos),
-            "quat": _round(quat or _IDENTITY), "visual": visual}
+def _geom(
+    name: str, kind: str, size: list[float], pos: list[float], quat: list[float] | None = None, visual: bool = False
+) -> dict[str, Any]:
+    return {
+        "name": name,
+        "type": kind,
+        "size": _round(size),
+        "pos": _round(pos),
+        "quat": _round(quat or _IDENTITY),
+        "visual": visual,
+    }
 
 
-def _body(name: str, pos: list[float], geoms: list[dict[str, Any]], joint: str | None = None,
-          inertial: dict[str, Any] | None = None) -> dict[str, Any]:
+def _body(
+    name: str,
+    pos: list[float],
+    geoms: list[dict[str, Any]],
+    joint: str | None = None,
+    inertial: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     return {"name": name, "pos": _round(pos), "joint": joint, "inertial": inertial, "geoms": geoms}
 
 
@@ -120,8 +137,10 @@ def _expand(pos: Any) -> list[list[float]]:
 def _hurdle(scene: dict[str, Any]) -> dict[str, Any]:
     barriers, hurdles = scene["objects"][:3], scene["objects"][3]
     bodies = [_body(b["name"].removesuffix("_collision"), [0.0, 0.0, 0.0], _boxes([b])) for b in barriers]
-    world = [_geom(f"hurdle_{k}", "box", hurdles["half_size"], [x, 0.0, hurdles["half_size"][2]])
-             for k, x in enumerate(hurdles["x"], start=1)]
+    world = [
+        _geom(f"hurdle_{k}", "box", hurdles["half_size"], [x, 0.0, hurdles["half_size"][2]])
+        for k, x in enumerate(hurdles["x"], start=1)
+    ]
     return {"world": world, "bodies": bodies}
 
 
@@ -141,14 +160,20 @@ def _maze(scene: dict[str, Any]) -> dict[str, Any]:
 
 def _chair(scene: dict[str, Any], free: bool) -> dict[str, Any]:
     chair = scene["objects"][0]
-    geoms = [_geom(f"chair_{box['role'].split()[0]}_collision", "box", box["half_size"], box["local_pos"])
-             for box in chair["collision_boxes"]]
+    geoms = [
+        _geom(f"chair_{box['role'].split()[0]}_collision", "box", box["half_size"], box["local_pos"])
+        for box in chair["collision_boxes"]
+    ]
     for box in chair["visual_boxes"]:
         role = box["role"].split(" x")[0].replace(" ", "_")
         for i, pos in enumerate(_expand(box["local_pos"])):
             geoms.append(_geom(f"chair_{role}_{i}_visual", "box", box["half_size"], pos, visual=True))
-    inertial = {"mass": _round(chair["mass"]), "diag_inertia": _round(chair["inertia_diag"]),
-                "ipos": _round(chair["ipos"]), "iquat": _round(chair["iquat"])}
+    inertial = {
+        "mass": _round(chair["mass"]),
+        "diag_inertia": _round(chair["inertia_diag"]),
+        "ipos": _round(chair["ipos"]),
+        "iquat": _round(chair["iquat"]),
+    }
     body = _body(chair["body"], chair["body_pos"], geoms, chair["joint"] if free else None, inertial)
     return {"world": [], "bodies": [body]}
 
@@ -157,11 +182,16 @@ def _balance(scene: dict[str, Any]) -> dict[str, Any]:
     bodies = []
     for obj in scene["objects"]:
         size = obj["half_size"] if obj["type"] == "box" else [obj["radius"], 0.0, 0.0]
-        inertial = {"mass": _round(obj["mass"]), "diag_inertia": _round(obj["inertia_diag"]),
-                    "ipos": [0.0, 0.0, 0.0], "iquat": _IDENTITY}
+        inertial = {
+            "mass": _round(obj["mass"]),
+            "diag_inertia": _round(obj["inertia_diag"]),
+            "ipos": [0.0, 0.0, 0.0],
+            "iquat": _IDENTITY,
+        }
         joint = obj["joint"] if obj["free"] else None
-        bodies.append(_body(obj["name"], obj["pos"], [_geom(obj["geom"], obj["type"], size, [0.0, 0.0, 0.0])],
-                            joint, inertial))
+        bodies.append(
+            _body(obj["name"], obj["pos"], [_geom(obj["geom"], obj["type"], size, [0.0, 0.0, 0.0])], joint, inertial)
+        )
     return {"world": [], "bodies": bodies}
 
 
@@ -173,8 +203,11 @@ def _stair(scene: dict[str, Any]) -> dict[str, Any]:
 
 def _slide(scene: dict[str, Any]) -> dict[str, Any]:
     prism = scene["objects"][3]
-    return {"world": _boxes(scene["objects"][:3]), "bodies": [],
-            "prism": {"vertices": _round(prism["mesh_vertices_local"]), "offsets_x": _round(prism["offsets_x"])}}
+    return {
+        "world": _boxes(scene["objects"][:3]),
+        "bodies": [],
+        "prism": {"vertices": _round(prism["mesh_vertices_local"]), "offsets_x": _round(prism["offsets_x"])},
+    }
 
 
 def _pole(scene: dict[str, Any]) -> dict[str, Any]:
@@ -192,9 +225,16 @@ def _pole(scene: dict[str, Any]) -> dict[str, Any]:
 
 
 _SCENES = {
-    "hurdle": _hurdle, "crawl": _crawl, "maze": _maze,
-    "sit_simple": lambda s: _chair(s, free=False), "sit_hard": lambda s: _chair(s, free=True),
-    "balance_simple": _balance, "balance_hard": _balance, "stair": _stair, "slide": _slide, "pole": _pole,
+    "hurdle": _hurdle,
+    "crawl": _crawl,
+    "maze": _maze,
+    "sit_simple": lambda s: _chair(s, free=False),
+    "sit_hard": lambda s: _chair(s, free=True),
+    "balance_simple": _balance,
+    "balance_hard": _balance,
+    "stair": _stair,
+    "slide": _slide,
+    "pole": _pole,
 }
 
 

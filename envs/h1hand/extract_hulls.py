@@ -72,7 +72,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
     arrays = compact(json.loads(args.hulls.read_text()), json.loads(FIGURES.read_text()))
-    np.savez_compressed(args.out, **arrays)
+    np.savez_compressed(args.out, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as allow_pickle
     meshes = [key for key in arrays if key.startswith("vertices/")]
     total = sum(arrays[key].shape[0] for key in meshes)
     print(f"wrote {args.out}: {arrays['geom_body'].size} geoms, {len(meshes)} meshes, {total} vertices")

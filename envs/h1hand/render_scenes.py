@@ -1,6 +1,6 @@
 """Render one PNG per H1-hand task of the robot standing in its scene (tracking camera)::
 
-    MUJOCO_GL=egl python -m envs.h1hand.render_scenes --out renders/
+MUJOCO_GL=egl python -m envs.h1hand.render_scenes --out renders/
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ def write_png(path: Path, image: np.ndarray) -> None:
         return len(payload).to_bytes(4, "big") + body + zlib.crc32(body).to_bytes(4, "big")
 
     header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 2, 0, 0, 0])
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6))
-                     + chunk(b"IEND", b""))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+    )
 
 
 def main() -> None:

@@ -82,19 +82,32 @@ def _add_collision_geoms(spec: mujoco.MjSpec, bodies: dict[str, mujoco.MjsBody],
     for geom in fig["collision_geoms"]:
         hand = is_hand(geom["body"])
         params = groups["hand" if hand else "body"]
-        contact = {"contype": 1, "conaffinity": 1, "condim": params["condim"], "friction": params["friction"],
-                   "solref": params["solref"], "solimp": params["solimp"], "group": COLLISION_GROUP,
-                   "rgba": _HAND_RGBA if hand else _ROBOT_RGBA}
+        contact = {
+            "contype": 1,
+            "conaffinity": 1,
+            "condim": params["condim"],
+            "friction": params["friction"],
+            "solref": params["solref"],
+            "solimp": params["solimp"],
+            "group": COLLISION_GROUP,
+            "rgba": _HAND_RGBA if hand else _ROBOT_RGBA,
+        }
         if geom["type"] == "mesh" and collision == "hull":
             hull = convex[geom["body"]]
             if spec.mesh(hull.mesh) is None:  # the four fingers of a hand share one mesh
                 spec.add_mesh(name=hull.mesh, uservert=hull.vertices.astype(np.float64).ravel().tolist())
-            bodies[geom["body"]].add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=hull.mesh, pos=list(hull.pos),
-                                          quat=list(hull.quat), **contact)
+            bodies[geom["body"]].add_geom(
+                type=mujoco.mjtGeom.mjGEOM_MESH, meshname=hull.mesh, pos=list(hull.pos), quat=list(hull.quat), **contact
+            )
             continue
         primitive = collision_primitive(geom, mesh_hulls, fig["collision"]["foot_sole"])
-        bodies[geom["body"]].add_geom(type=_PRIMITIVES[primitive.type], size=list(primitive.size),
-                                      pos=list(primitive.pos), quat=list(primitive.quat), **contact)
+        bodies[geom["body"]].add_geom(
+            type=_PRIMITIVES[primitive.type],
+            size=list(primitive.size),
+            pos=list(primitive.pos),
+            quat=list(primitive.quat),
+            **contact,
+        )
 
 
 def add_robot(spec: mujoco.MjSpec, collision: str = "hull") -> None:
@@ -176,7 +189,7 @@ def tighten_mesh_bounds(model: mujoco.MjModel) -> None:
     for geom in np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_MESH):
         mesh = model.geom_dataid[geom]
         start = model.mesh_vertadr[mesh]
-        vertices = model.mesh_vert[start:start + model.mesh_vertnum[mesh]].astype(np.float64)
+        vertices = model.mesh_vert[start : start + model.mesh_vertnum[mesh]].astype(np.float64)
         model.geom_rbound[geom] = min(model.geom_rbound[geom], np.linalg.norm(vertices, axis=1).max() * (1 + 1e-9))
 
 

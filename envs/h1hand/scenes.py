@@ -41,9 +41,15 @@ def _add_geom(body: mujoco.MjsBody, info: dict[str, Any], drawn: bool, rgba: tup
     """One prop geom: collision geoms collide with everything, visual copies with nothing."""
     visual = info["visual"]
     body.add_geom(
-        name=info["name"], type=_GEOM_TYPES[info["type"]], size=info["size"], pos=info["pos"], quat=info["quat"],
-        contype=0 if visual else 1, conaffinity=0 if visual else 1,
-        group=_VISUAL_GROUP if visual else (0 if drawn else _HIDDEN_GROUP), rgba=list(rgba),
+        name=info["name"],
+        type=_GEOM_TYPES[info["type"]],
+        size=info["size"],
+        pos=info["pos"],
+        quat=info["quat"],
+        contype=0 if visual else 1,
+        conaffinity=0 if visual else 1,
+        group=_VISUAL_GROUP if visual else (0 if drawn else _HIDDEN_GROUP),
+        rgba=list(rgba),
     )
 
 
@@ -80,17 +86,26 @@ def _add_slide_ramps(spec: mujoco.MjSpec, prism: dict[str, Any]) -> None:
             normal = np.array([-np.sin(slope), np.cos(slope)])
             center = (np.array([sx + ex, sz + ez]) / 2) - half_thickness * normal
             body.add_geom(
-                name=f"slide_{k}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[length / 2, half_width, half_thickness], pos=[offset + center[0], 0.0, center[1]],
-                quat=[np.cos(-slope / 2), 0.0, np.sin(-slope / 2), 0.0], rgba=list(_PROP_RGBA),
+                name=f"slide_{k}_{name}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[length / 2, half_width, half_thickness],
+                pos=[offset + center[0], 0.0, center[1]],
+                quat=[np.cos(-slope / 2), 0.0, np.sin(-slope / 2), 0.0],
+                rgba=list(_PROP_RGBA),
             )
 
 
 def _add_goal_marker(spec: mujoco.MjSpec) -> None:
     """Reach's goal is task state; this mocap sphere only draws it (no collision, no degrees of freedom)."""
     marker = spec.worldbody.add_body(name="goal_marker", mocap=True)
-    marker.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.05, 0, 0], rgba=[0.9, 0.2, 0.2, 0.6],
-                    contype=0, conaffinity=0, group=_VISUAL_GROUP)
+    marker.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[0.05, 0, 0],
+        rgba=[0.9, 0.2, 0.2, 0.6],
+        contype=0,
+        conaffinity=0,
+        group=_VISUAL_GROUP,
+    )
 
 
 def _base_spec(collision: str = "hull") -> mujoco.MjSpec:
@@ -99,15 +114,35 @@ def _base_spec(collision: str = "hull") -> mujoco.MjSpec:
     set_options(spec)
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
-    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-                     rgb1=[0.55, 0.7, 0.9], rgb2=[0.1, 0.15, 0.25], width=256, height=256)
-    spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-                     rgb1=[0.3, 0.33, 0.36], rgb2=[0.22, 0.24, 0.27], width=512, height=512)
+    spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.55, 0.7, 0.9],
+        rgb2=[0.1, 0.15, 0.25],
+        width=256,
+        height=256,
+    )
+    spec.add_texture(
+        name="grid",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.3, 0.33, 0.36],
+        rgb2=[0.22, 0.24, 0.27],
+        width=512,
+        height=512,
+    )
     material = spec.add_material(name="grid", texrepeat=[1, 1], reflectance=0.05)
     material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
     material.texuniform = True
-    spec.worldbody.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, 0, 5],
-                             dir=[-0.3, 0.2, -1], diffuse=[0.8, 0.8, 0.8], castshadow=False)
+    spec.worldbody.add_light(
+        name="sun",
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        pos=[0, 0, 5],
+        dir=[-0.3, 0.2, -1],
+        diffuse=[0.8, 0.8, 0.8],
+        castshadow=False,
+    )
     # A plane collides everywhere; its size only sets how far it is drawn.
     spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1], material="grid")
     add_robot(spec, collision)

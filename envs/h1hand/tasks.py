@@ -97,8 +97,13 @@ class Stand(Task):
         upright = rewards.upright(self.torso_zz(data))
         small_control = rewards.small_control(data.actuator_force)
         dont_move = rewards.dont_move(self.com_velocity(data)[:2])
-        info = {"small_control": small_control, "stand_reward": standing * upright, "dont_move": dont_move,
-                "standing": standing, "upright": upright}
+        info = {
+            "small_control": small_control,
+            "stand_reward": standing * upright,
+            "dont_move": dont_move,
+            "standing": standing,
+            "upright": upright,
+        }
         return small_control * standing * upright * dont_move, info
 
 
@@ -112,9 +117,13 @@ class Walk(Task):
     def locomotion_terms(self, data: mujoco.MjData) -> Info:
         standing = rewards.standing(self.head_z(data))
         upright = rewards.upright(self.torso_zz(data), self.upright_bound)
-        return {"stand_reward": standing * upright, "small_control": rewards.small_control(data.actuator_force),
-                "move": rewards.move(float(self.com_velocity(data)[0]), self.move_speed),
-                "standing": standing, "upright": upright}
+        return {
+            "stand_reward": standing * upright,
+            "small_control": rewards.small_control(data.actuator_force),
+            "move": rewards.move(float(self.com_velocity(data)[0]), self.move_speed),
+            "standing": standing,
+            "upright": upright,
+        }
 
     def reward(self, data: mujoco.MjData) -> tuple[float, Info]:
         info = self.locomotion_terms(data)
@@ -129,8 +138,11 @@ class Hurdle(Run):
     """Run's reward (upright bound 0.8) × 0.1 while touching a barrier wall (hurdle contacts do not count)."""
 
     name, upright_bound = "hurdle", 0.8
-    barriers: ClassVar[tuple[str, ...]] = ("left_barrier_collision", "right_barrier_collision",
-                                           "behind_barrier_collision")
+    barriers: ClassVar[tuple[str, ...]] = (
+        "left_barrier_collision",
+        "right_barrier_collision",
+        "behind_barrier_collision",
+    )
 
     def __init__(self, model: mujoco.MjModel) -> None:
         super().__init__(model)
@@ -172,8 +184,13 @@ class Reach(Task):
         motion = float(np.sum(data.qvel[:ROBOT_NV] ** 2))
         close = 5.0 if distance < 1.0 else 0.0
         success = 10.0 if distance < 0.05 else 0.0
-        info = {"hand_dist": distance, "healthy_reward": healthy, "motion_penalty": motion,
-                "reward_close": close, "reward_success": success}
+        info = {
+            "hand_dist": distance,
+            "healthy_reward": healthy,
+            "motion_penalty": motion,
+            "reward_close": close,
+            "reward_success": success,
+        }
         return healthy - 1e-4 * motion + close + success, info
 
 
@@ -189,11 +206,16 @@ class Crawl(Task):
         crawling_head = tolerance(self.head_z(data), bounds=(0.6, 1.0), margin=1)
         posture = tolerance(np.linalg.norm(data.xquat[self._pelvis] - self.crawl_quat), margin=1)
         in_tunnel = tolerance(imu[1], bounds=(-1.0, 1.0), margin=0)
-        info = {"crawling": crawling, "crawling_head": crawling_head,
-                "small_control": rewards.small_control(data.actuator_force),
-                "move": rewards.move(float(self.com_velocity(data)[0]), 1.0), "in_tunnel": in_tunnel}
-        reward = (0.1 * info["small_control"] + 0.25 * min(crawling, crawling_head) + 0.4 * info["move"]
-                  + 0.25 * posture) * in_tunnel
+        info = {
+            "crawling": crawling,
+            "crawling_head": crawling_head,
+            "small_control": rewards.small_control(data.actuator_force),
+            "move": rewards.move(float(self.com_velocity(data)[0]), 1.0),
+            "in_tunnel": in_tunnel,
+        }
+        reward = (
+            0.1 * info["small_control"] + 0.25 * min(crawling, crawling_head) + 0.4 * info["move"] + 0.25 * posture
+        ) * in_tunnel
         return reward, info
 
 
@@ -238,16 +260,23 @@ class Maze(Task):
             heading = 1.0
         else:
             offset = self.com_velocity(data)[:2] - self.move_speed * self.direction
-            heading = (tolerance(offset[0], margin=1, sigmoid="linear", value_at_margin=0)
-                       * tolerance(offset[1], margin=1, sigmoid="linear", value_at_margin=0))
+            heading = tolerance(offset[0], margin=1, sigmoid="linear", value_at_margin=0) * tolerance(
+                offset[1], margin=1, sigmoid="linear", value_at_margin=0
+            )
         move = (5.0 * heading + 1.0) / 6.0
         proximity = tolerance(np.linalg.norm(self.checkpoints[self.stage] - self.imu(data)[:2]), margin=1)
         standing = rewards.standing(self.head_z(data))
         upright = rewards.upright(self.torso_zz(data))
         small_control = rewards.small_control(data.actuator_force)
-        info = {"stand_reward": standing * upright, "small_control": small_control, "move": move,
-                "wall_collision_discount": discount, "stage_convert_reward": bonus,
-                "checkpoint_proximity_reward": proximity, "success_subtasks": float(self.stage)}
+        info = {
+            "stand_reward": standing * upright,
+            "small_control": small_control,
+            "move": move,
+            "wall_collision_discount": discount,
+            "stage_convert_reward": bonus,
+            "checkpoint_proximity_reward": proximity,
+            "success_subtasks": float(self.stage),
+        }
         reward = (0.2 * standing * upright * small_control + 0.4 * move + 0.4 * proximity) * discount + bonus
         return reward, info
 
@@ -265,15 +294,22 @@ class SitSimple(Task):
     def reward(self, data: mujoco.MjData) -> tuple[float, Info]:
         chair = data.xpos[self._chair]
         sitting = tolerance(data.qpos[2], bounds=(0.68, 0.72), margin=0.2)
-        on_chair = (tolerance(data.qpos[0] - chair[0], bounds=(-0.19, 0.19), margin=0.2)
-                    * tolerance(data.qpos[1] - chair[1], margin=0.1))
+        on_chair = tolerance(data.qpos[0] - chair[0], bounds=(-0.19, 0.19), margin=0.2) * tolerance(
+            data.qpos[1] - chair[1], margin=0.1
+        )
         posture = tolerance(self.head_z(data) - self.imu(data)[2], bounds=(0.35, 0.45), margin=0.3)
         upright = rewards.upright(self.torso_zz(data), 0.95, margin=0.9)
         small_control = rewards.small_control(data.actuator_force)
         dont_move = rewards.dont_move(self.com_velocity(data)[:2])
         sit_reward = (0.5 * sitting + 0.5 * on_chair) * upright * posture
-        info = {"small_control": small_control, "sit_reward": sit_reward, "dont_move": dont_move,
-                "sitting": sitting, "upright": upright, "sitting_posture": posture}
+        info = {
+            "small_control": small_control,
+            "sit_reward": sit_reward,
+            "dont_move": dont_move,
+            "sitting": sitting,
+            "upright": upright,
+            "sitting_posture": posture,
+        }
         return small_control * sit_reward * dont_move, info
 
 
@@ -334,13 +370,19 @@ class Stair(Task):
     def reward(self, data: mujoco.MjData) -> tuple[float, Info]:
         feet_z = data.site_xpos[self._feet, 2]
         head_z = self.head_z(data)
-        standing = (tolerance(head_z - feet_z[0], bounds=(1.2, INF), margin=0.45)
-                    * tolerance(head_z - feet_z[1], bounds=(1.2, INF), margin=0.45))
+        standing = tolerance(head_z - feet_z[0], bounds=(1.2, INF), margin=0.45) * tolerance(
+            head_z - feet_z[1], bounds=(1.2, INF), margin=0.45
+        )
         upright = rewards.upright(self.torso_zz(data), 0.5)
         small_control = rewards.small_control(data.actuator_force)
         move = rewards.move(float(self.com_velocity(data)[0]), 1.0)
-        info = {"stand_reward": standing * upright, "small_control": small_control, "move": move,
-                "standing": standing, "upright": upright}
+        info = {
+            "stand_reward": standing * upright,
+            "small_control": small_control,
+            "move": move,
+            "standing": standing,
+            "upright": upright,
+        }
         return standing * upright * small_control * move, info
 
     def terminated(self, data: mujoco.MjData) -> bool:
@@ -373,6 +415,20 @@ class Pole(Walk):
 
 TASKS: dict[str, type[Task]] = {
     cls.name: cls
-    for cls in (Stand, Walk, Run, Reach, Hurdle, Crawl, Maze, SitSimple, SitHard, BalanceSimple, BalanceHard,
-                Stair, Slide, Pole)
+    for cls in (
+        Stand,
+        Walk,
+        Run,
+        Reach,
+        Hurdle,
+        Crawl,
+        Maze,
+        SitSimple,
+        SitHard,
+        BalanceSimple,
+        BalanceHard,
+        Stair,
+        Slide,
+        Pole,
+    )
 }

@@ -32,8 +32,13 @@ def _sigmoid_scale(sigmoid: str, value_at_margin: float) -> float:
     return math.sqrt(1 - value_at_margin)
 
 
-def tolerance(x: SupportsFloat, bounds: tuple[float, float] = (0.0, 0.0), margin: float = 0.0,
-              sigmoid: str = "gaussian", value_at_margin: float = 0.1) -> float:
+def tolerance(
+    x: SupportsFloat,
+    bounds: tuple[float, float] = (0.0, 0.0),
+    margin: float = 0.0,
+    sigmoid: str = "gaussian",
+    value_at_margin: float = 0.1,
+) -> float:
     """1 when ``bounds[0] <= x <= bounds[1]``; outside, ``sigmoid`` of the distance to the nearest bound over
     ``margin`` (``value_at_margin`` at one margin), or 0 when ``margin`` is 0. ``x``: a float or a numpy scalar."""
     _check(bounds, margin, sigmoid, value_at_margin)
