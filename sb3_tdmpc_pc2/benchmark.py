@@ -307,6 +307,26 @@ def bench_config(
     return out
 
 
+def time_steady(fn: Callable[[], Any], device: th.device, repeats: int, warmup: int, calls: int = 50) -> float:
+    """Median over ``repeats`` runs of the mean seconds per call of ``calls`` consecutive calls of ``fn``.
+
+    For the millisecond calls of small models: consecutive, as collection makes them, with no probe in between
+    (a probe's large AVX matmuls between single calls leave the caches cold and the core clocked down, which
+    doubles a 3 ms call; :func:`time_with_probe` is for the ratios of the large models).
+    """
+    for _ in range(max(warmup, 1) * 5):
+        fn()
+    times = []
+    for _ in range(repeats):
+        _sync(device)
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        _sync(device)
+        times.append((time.perf_counter() - start) / calls)
+    return statistics.median(times)
+
+
 def cpu_small_keywords() -> dict[str, Any]:
     """The ``TDMPCPC2`` keywords of ``zoo_configs/cpu_small`` (the ``cpu-demo`` preset's architecture and MPPI
     population, horizon 3, batch 64) that matter for speed."""
@@ -346,7 +366,6 @@ def torch_threads(n: int) -> Iterator[None]:
 def bench_cpu_small(
     dims: tuple[int, int],
     device: th.device,
-    probe: MatmulProbe,
     repeats: int,
     warmup: int,
     learn_steps: int,
@@ -357,7 +376,8 @@ def bench_cpu_small(
     ``reference_path``, the reference agent's plan and update at the same configuration, timed in the same
     way in the same process; ``learn`` steps/s on the env of :data:`CPU_SMALL_LEARN_ENVS` for these dims.
 
-    The plan is a training-time decision (``deterministic=False``) for one env, as collection makes it.
+    The plan is a training-time decision (``deterministic=False``) for one env, as collection makes it. Both
+    agents are timed alike, :func:`time_steady` (calls in a row), as a training loop makes them.
     ``modes``: eager (``False``) and/or compiled (``True``).
     """
     obs_dim, action_dim = dims
@@ -373,19 +393,19 @@ def bench_cpu_small(
             act = _planning_call(policy, obs, th.zeros(1, model.horizon, action_dim, device=device), False)
             policy.set_training_mode(False)
             act()
-            out[f"plan_ms{suffix}"] = 1e3 * time_with_probe(act, probe, repeats, warmup).median_s
+            out[f"plan_ms{suffix}"] = 1e3 * time_steady(act, device, repeats, warmup)
             _fill(model.replay_buffer, 600)
             policy.set_training_mode(True)
             model._update(model.batch_size)
-            timing = time_with_probe(functools.partial(model._update, model.batch_size), probe, repeats, warmup)
-            out[f"update_ms{suffix}"] = 1e3 * timing.median_s
+            update = functools.partial(model._update, model.batch_size)
+            out[f"update_ms{suffix}"] = 1e3 * time_steady(update, device, repeats, warmup)
             settings = cpu_small_settings(model)
         if reference_path is not None:
             from sb3_tdmpc_pc2.reference_agent import ReferenceAgent
 
             reference = ReferenceAgent(pathlib.Path(reference_path), obs_dim, action_dim, settings)
-            out["reference_plan_ms"] = 1e3 * time_with_probe(reference.plan, probe, repeats, warmup).median_s
-            out["reference_update_ms"] = 1e3 * time_with_probe(reference.update, probe, repeats, warmup).median_s
+            out["reference_plan_ms"] = 1e3 * time_steady(reference.plan, device, repeats, warmup)
+            out["reference_update_ms"] = 1e3 * time_steady(reference.update, device, repeats, warmup)
             reference_total = out["reference_plan_ms"] + out["reference_update_ms"]
             for suffix in ("_compiled" if compiled else "_eager" for compiled in modes):
                 out[f"speedup{suffix}"] = reference_total / (out[f"plan_ms{suffix}"] + out[f"update_ms{suffix}"])
@@ -625,7 +645,13 @@ def _dims(text: str) -> tuple[int, int]:
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m sb3_tdmpc_pc2.benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 5], help="model sizes (MODEL_SIZES keys)")
+    parser.add_argument(
+        "--sizes",
+        type=int,
+        nargs="*",
+        default=[1, 5],
+        help="model sizes (MODEL_SIZES keys; none: only the cpu_small rows)",
+    )
     parser.add_argument("--dims", type=_dims, nargs="+", default=[(151, 61), (5, 1)], help="OBSxACT, e.g. 151x61")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 8], help="planning batch sizes")
     parser.add_argument("--repeats", type=int, default=7, help="timed runs per figure (median)")
@@ -766,7 +792,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         entry = cpu_small[key] = bench_cpu_small(
             (obs_dim, action_dim),
             device,
-            probe,
             args.repeats,
             args.warmup,
             args.cpu_small_learn_steps,

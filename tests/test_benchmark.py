@@ -156,8 +156,7 @@ def test_peak_rss_of_learn_with_a_full_buffer_in_a_fresh_process():
 
 
 def test_cpu_small_row_eager_with_its_learn_figure():
-    probe = benchmark.MatmulProbe(th.device("cpu"))
-    row = benchmark.bench_cpu_small((5, 1), th.device("cpu"), probe, repeats=1, warmup=0, learn_steps=3, modes=(False,))
+    row = benchmark.bench_cpu_small((5, 1), th.device("cpu"), repeats=1, warmup=0, learn_steps=3, modes=(False,))
     assert row["plan_ms_eager"] > 0 and row["update_ms_eager"] > 0 and "reference_plan_ms" not in row
     assert 0 < row["learn_plan_update_share"] <= 1 and row["learn_steps_per_s"] > 0
     text = "\n".join(benchmark.cpu_small_rows({"5x1": row}))
