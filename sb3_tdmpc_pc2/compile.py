@@ -120,11 +120,11 @@ def maybe_compile(
         try:
             try:
                 result = _run(current[0], args, kwargs, trace_autograd, trusted)
-            except Exception:
-                if not trusted:
+            except RuntimeError as refused:
+                if not trusted or "skip_guard_eval_unsafe" not in str(refused):
                     raise
-                # The key missed something the guards check (Dynamo refuses to recompile without guards):
-                # run guarded, which recompiles if it must.
+                # The key missed something the guards check, and Dynamo refuses to recompile without guards
+                # (before running anything): run guarded, which recompiles if it must.
                 result = _run(current[0], args, kwargs, trace_autograd, False)
             last_key[0] = key
             return result

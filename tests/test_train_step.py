@@ -233,3 +233,25 @@ def test_compiled_decision_and_update_equal_eager():
     for (name, p), q in zip(eager.policy.named_parameters(), compiled.policy.parameters(), strict=True):
         th.testing.assert_close(q, p, rtol=1e-4, atol=1e-6, msg=name)
     th._dynamo.reset()
+
+
+def test_a_refused_trusted_call_reruns_with_guards(monkeypatch):
+    """A call whose guard key matched but which Dynamo refuses without guards runs again guarded, not eagerly."""
+    from sb3_tdmpc_pc2 import compile as compile_module
+
+    calls = []
+    real_run = compile_module._run
+
+    def run(fn, args, kwargs, trace_autograd, skip_guards):
+        calls.append(skip_guards)
+        if skip_guards and len(calls) == 2:
+            raise RuntimeError("Recompilation triggered with skip_guard_eval_unsafe stance.")
+        return real_run(fn, args, kwargs, trace_autograd, skip_guards)
+
+    monkeypatch.setattr(compile_module, "_run", run)
+    monkeypatch.setattr(compile_module.th, "compile", lambda fn, **kwargs: lambda *a: fn(*a))  # no Inductor here
+    doubled = compile_module.maybe_compile(lambda x: 2 * x, True, guard_key=lambda x: x.shape)
+    x = th.ones(3)
+    for _ in range(3):
+        th.testing.assert_close(doubled(x), 2 * x)
+    assert calls == [False, True, False, True] and not doubled.fell_back
