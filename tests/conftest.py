@@ -1,3 +1,4 @@
+import copy
 import os
 
 import pytest
@@ -5,20 +6,24 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+#: A TDMPCPC2 small enough for CPU tests: tiny networks, few samples, short seed phase.
+TINY_KWARGS = dict(
+    learning_starts=100,
+    pretrain_steps=10,
+    batch_size=16,
+    buffer_size=2000,
+    num_samples=16,
+    num_elites=4,
+    num_pi_trajs=2,
+    iterations=2,
+    policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
+)
+
+
 @pytest.fixture
 def tiny_kwargs():
-    """A TDMPCPC2 small enough for CPU tests: tiny networks, few samples, short seed phase."""
-    return dict(
-        learning_starts=100,
-        pretrain_steps=10,
-        batch_size=16,
-        buffer_size=2000,
-        num_samples=16,
-        num_elites=4,
-        num_pi_trajs=2,
-        iterations=2,
-        policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
-    )
+    """A fresh copy of :data:`TINY_KWARGS`."""
+    return copy.deepcopy(TINY_KWARGS)
 
 
 @pytest.fixture

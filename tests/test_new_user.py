@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import subprocess
 import sys
@@ -19,23 +20,14 @@ from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
 from sb3_tdmpc_pc2.__main__ import main as cli_main
 from sb3_tdmpc_pc2.presets import PRESETS
 from sb3_tdmpc_pc2.progress import BurstProgress
+from tests.conftest import TINY_KWARGS
 from tests.test_envs_dmc import gl_backend_error
 
 #: The repository root (the folder that holds sb3_tdmpc_pc2/ and envs/).
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Small enough for subprocess tests: one MPPI iteration, a short seed phase.
-SUBPROC_KWARGS = dict(
-    learning_starts=100,
-    pretrain_steps=10,
-    batch_size=16,
-    buffer_size=2000,
-    num_samples=16,
-    num_elites=4,
-    num_pi_trajs=2,
-    iterations=1,
-    policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2),
-)
+#: Small enough for subprocess tests: the tests' tiny model with one MPPI iteration.
+SUBPROC_KWARGS = {**copy.deepcopy(TINY_KWARGS), "iterations": 1}
 
 
 @pytest.mark.parametrize(
