@@ -1,0 +1,354 @@
+"""Aggregate ``compare`` runs over several tasks with rliable: IQM and mean of normalised returns with 95 %
+stratified-bootstrap CIs, the probability that one algorithm improves on another, and the published curve.
+
+``python -m sb3_tdmpc_pc2.aggregate --tasks walker-walk cheetah-run finger-spin --algos tdmpcpc2 tdmpc2
+--step 100000 --reference results/reference --out results/dmc``
+
+Each task's runs are read from ``RUNS_DIR/TASK`` (``compare``'s default ``--out``). A task enters the
+aggregate only when every run of every algorithm has been evaluated at ``--step``; the others are listed as
+missing, so the command can be rerun while a queue of tasks is still running. Returns are divided by
+``--scale`` (1000, DMControl's maximum return). Writes ``results.md`` and ``aggregate.png`` (the interval
+estimates at ``--step`` and the IQM over the steps every included task has) into ``--out``.
+
+The published reference is ``REFERENCE/PUBLISHED/TASK.csv`` (columns ``step, reward, seed``): its mean over
+seeds at ``--step``, per task, and the ratio of an algorithm's IQM to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_tdmpc_pc2.compare import load_reference, load_runs
+
+
+@dataclass
+class TaskScores:
+    """One task's returns at the evaluation steps, per algorithm, ``(seeds, steps)``."""
+
+    name: str
+    timesteps: dict[str, np.ndarray]
+    returns: dict[str, np.ndarray]
+    value_bias: dict[str, np.ndarray] = field(default_factory=dict)
+    minutes: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def at(self, algo: str, step: int) -> np.ndarray:
+        """Returns of every seed at exactly ``step``, ``(seeds,)``."""
+        index = int(np.flatnonzero(self.timesteps[algo] == step)[0])
+        return self.returns[algo][:, index]
+
+    def bias_at(self, algo: str, step: int) -> np.ndarray | None:
+        if algo not in self.value_bias:
+            return None
+        index = int(np.flatnonzero(self.timesteps[algo] == step)[0])
+        return self.value_bias[algo][:, index]
+
+
+def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int) -> TaskScores | None:
+    """The task's scores when every run of every algorithm was evaluated at ``step``; otherwise ``None``."""
+    out = runs_dir / task
+    for algo in algos:
+        for seed in range(seeds):
+            info = out / "runs" / algo / f"seed_{seed}" / "run.json"
+            csv = info.with_name("evaluations.csv")
+            if not info.exists() or not csv.exists():
+                return None
+    runs = load_runs(out, algos, range(seeds))
+    if any(step not in runs[algo]["timesteps"] for algo in algos):
+        return None
+    return TaskScores(
+        task,
+        {algo: runs[algo]["timesteps"] for algo in algos},
+        {algo: runs[algo]["mean_reward"] for algo in algos},
+        {algo: runs[algo]["value_bias_pct"] for algo in algos if "value_bias_pct" in runs[algo]},
+        {algo: runs[algo]["seconds"] / 60 for algo in algos},
+    )
+
+
+def published_at(reference: Path | None, name: str, task: str, step: int) -> np.ndarray | None:
+    """The published returns of ``name`` on ``task`` at ``step``, one per seed (``None`` without them)."""
+    if reference is None:
+        return None
+    frame = load_reference(reference, task).get(name)
+    if frame is None:
+        return None
+    rewards = frame.loc[frame["step"] == step, "reward"].to_numpy(dtype=float)
+    return rewards if rewards.size else None
+
+
+def _bootstrap(score_dict: dict[str, Any], aggregate: Any, reps: int, seed: int) -> tuple[dict, dict]:
+    from rliable import library
+
+    with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
+        warnings.simplefilter("ignore", FutureWarning)
+        return library.get_interval_estimates(
+            score_dict, aggregate, reps=reps, random_state=np.random.RandomState(seed)
+        )
+
+
+def aggregate_estimates(scores: dict[str, np.ndarray], reps: int, seed: int = 0) -> dict[str, dict[str, Any]]:
+    """IQM and mean over runs and tasks of ``scores[algo]`` ``(runs, tasks)``, with 95 % CIs.
+
+    :return: ``{algo: {"iqm": (point, (low, high)), "mean": (point, (low, high))}}``
+    """
+    from rliable import metrics
+
+    def both(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+
+    points, cis = _bootstrap(scores, both, reps, seed)
+    return {
+        algo: {
+            "iqm": (float(points[algo][0]), (float(cis[algo][0, 0]), float(cis[algo][1, 0]))),
+            "mean": (float(points[algo][1]), (float(cis[algo][0, 1]), float(cis[algo][1, 1]))),
+        }
+        for algo in scores
+    }
+
+
+def probability_of_improvement(
+    x: np.ndarray, y: np.ndarray, reps: int, seed: int = 0
+) -> tuple[float, tuple[float, float]]:
+    """P(X > Y) of runs ``x`` over ``y`` (both ``(runs, tasks)``), averaged over tasks, with its 95 % CI."""
+    from rliable import metrics
+
+    points, cis = _bootstrap({"pair": (x, y)}, metrics.probability_of_improvement, reps, seed)
+    ci = np.asarray(cis["pair"]).ravel()
+    return float(np.asarray(points["pair"]).ravel()[0]), (float(ci[0]), float(ci[1]))
+
+
+def iqm_curve(tasks: Sequence[TaskScores], algo: str, scale: float, reps: int) -> tuple[np.ndarray, np.ndarray, Any]:
+    """Aggregate IQM over the evaluation steps shared by every task: ``(steps, point, ci (2, steps))``."""
+    from rliable import metrics
+
+    steps = np.array(sorted(set.intersection(*(set(task.timesteps[algo].tolist()) for task in tasks))))
+    stacked = np.stack(
+        [
+            np.stack([task.returns[algo][:, np.flatnonzero(task.timesteps[algo] == s)[0]] for s in steps], -1)
+            for task in tasks
+        ],
+        axis=1,
+    )  # (runs, tasks, steps)
+    points, cis = _bootstrap(
+        {algo: stacked / scale},
+        lambda x: np.array([metrics.aggregate_iqm(x[..., i]) for i in range(len(steps))]),
+        reps,
+        0,
+    )
+    return steps, points[algo], cis[algo]
+
+
+def action_dims(tasks: Sequence[str]) -> dict[str, int | None]:
+    """Each task's action dimension, from its registered env (``None`` where it cannot be built)."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401 - registers the project's env IDs
+
+    dims: dict[str, int | None] = {}
+    for task in tasks:
+        try:
+            env = gym.make(task)
+            shape = env.action_space.shape
+            dims[task] = int(np.prod(shape)) if shape else None
+            env.close()
+        except Exception:  # noqa: BLE001 - a missing optional dependency only drops the column's value
+            dims[task] = None
+    return dims
+
+
+def report(
+    tasks: Sequence[TaskScores],
+    missing: Sequence[str],
+    algos: Sequence[str],
+    step: int,
+    scale: float,
+    reps: int,
+    out: Path,
+    reference: Path | None = None,
+    published: str = "tdmpc2",
+    dims: dict[str, int | None] | None = None,
+) -> str:
+    """Write ``results.md`` and ``aggregate.png`` into ``out``; return the Markdown."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not tasks:
+        raise ValueError(
+            f"No task has every run evaluated at step {step} yet (missing: {', '.join(missing)}). Run compare on "
+            "them first, or pass a --step the runs have reached."
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    scores = {algo: np.stack([task.at(algo, step) for task in tasks], axis=1) / scale for algo in algos}
+    estimates = aggregate_estimates(scores, reps)
+    reference_means = {task.name: published_at(reference, published, task.name, step) for task in tasks}
+    dims = dims or {}
+
+    def interval(value: tuple[float, tuple[float, float]], digits: int = 3) -> str:
+        point, (low, high) = value
+        return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+    names = [task.name for task in tasks]
+    lines = [
+        f"# Aggregate over {len(tasks)} tasks at {step} steps",
+        "",
+        f"Tasks: {', '.join(names)}." + (f" Not yet complete (left out): {', '.join(missing)}." if missing else ""),
+        f"Returns / {scale:g}; {scores[algos[0]].shape[0]} seeds per task; IQM and mean over all runs of all tasks, "
+        f"95 % stratified-bootstrap CIs ({reps} replicates, rliable).",
+        "",
+        "| algo | IQM | mean | IQM ÷ published mean |",
+        "|---|---|---|---|",
+    ]
+    available = {name: ref for name, ref in reference_means.items() if ref is not None}
+    complete = list(available)
+    published_mean = float(np.mean([ref.mean() for ref in available.values()])) / scale if available else None
+    for algo in algos:
+        ratio = (
+            f"{estimates[algo]['iqm'][0] / published_mean:.3f}"
+            if published_mean and len(complete) == len(names)
+            else "–"
+        )
+        lines.append(f"| {algo} | {interval(estimates[algo]['iqm'])} | {interval(estimates[algo]['mean'])} | {ratio} |")
+    if published_mean is not None and len(complete) == len(names):
+        pooled = np.concatenate([available[name] / scale for name in names])
+        lines.append(f"| {published} (published, {len(pooled)} runs) | {_iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
+    if len(algos) >= 2:
+        x, y = algos[0], algos[1]
+        lines += [
+            "",
+            f"P({x} > {y}), averaged over tasks: {interval(probability_of_improvement(scores[x], scores[y], reps))}.",
+        ]
+    lines += [
+        "",
+        "Per task (IQM over seeds; with 3 seeds the IQM is the mean) and the ratio of each algorithm's IQM to the "
+        "published mean:",
+        "",
+        "| task | action dim | "
+        + " | ".join(f"{algo} IQM | {algo} ÷ published | {algo} value bias %" for algo in algos)
+        + f" | {published} published mean |",
+        "|---|---|" + "---|---|---|" * len(algos) + "---|",
+    ]
+    ratios: dict[str, list[float]] = {algo: [] for algo in algos}
+    for task in tasks:
+        ref = reference_means[task.name]
+        cells = []
+        for algo in algos:
+            returns = task.at(algo, step)
+            iqm = _iqm(returns)
+            if ref is not None:
+                ratios[algo].append(iqm / ref.mean())
+            bias = task.bias_at(algo, step)
+            cells += [
+                f"{iqm:.1f}",
+                f"{iqm / ref.mean():.3f}" if ref is not None else "–",
+                f"{_iqm(bias):+.1f}" if bias is not None else "–",
+            ]
+        dim = dims.get(task.name)
+        published_cell = f"{ref.mean():.1f}" if ref is not None else "–"
+        lines.append(f"| {task.name} | {dim if dim is not None else '–'} | {' | '.join(cells)} | {published_cell} |")
+    if complete:
+        lines += [
+            "",
+            "Average over tasks of IQM ÷ published mean: "
+            + ", ".join(f"{algo} **{np.mean(ratios[algo]):.3f}**" for algo in algos)
+            + (
+                f" ({len(complete)} of {len(names)} tasks have a published figure)."
+                if len(complete) < len(names)
+                else "."
+            ),
+        ]
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    labels = list(algos) + ([f"{published} (published)"] if published_mean is not None else [])
+    for i, algo in enumerate(algos):
+        point, (low, high) = estimates[algo]["iqm"]
+        axes[0].errorbar([point], [i], xerr=[[point - low], [high - point]], fmt="o", capsize=5)
+    if published_mean is not None:
+        axes[0].plot([published_mean], [len(algos)], "D", color="k")
+    axes[0].set_yticks(range(len(labels)), labels)
+    axes[0].set(title=f"IQM of return / {scale:g} at {step} steps, 95% CI", xlabel="normalised return")
+    axes[0].grid(alpha=0.3)
+    for algo in algos:
+        steps, point, ci = iqm_curve(tasks, algo, scale, reps)
+        axes[1].plot(steps, point, label=algo)
+        axes[1].fill_between(steps, ci[0], ci[1], alpha=0.25)
+    if published_mean is not None:
+        axes[1].plot([step], [published_mean], "D", color="k", label=f"{published} (published mean)")
+    axes[1].set(title=f"IQM over {len(tasks)} tasks", xlabel="environment steps", ylabel="normalised return")
+    axes[1].grid(alpha=0.3)
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "aggregate.png", dpi=120)
+    plt.close(fig)
+
+    text = "\n".join(lines) + "\n"
+    (out / "results.md").write_text(text)
+    (out / "scores.json").write_text(
+        json.dumps({"step": step, "scale": scale, "tasks": names, "scores": {a: s.tolist() for a, s in scores.items()}})
+    )
+    return text
+
+
+def _iqm(values: np.ndarray) -> float:
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.asarray(values, dtype=float)))
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_tdmpc_pc2.aggregate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--tasks", nargs="+", required=True, help="env IDs whose runs lie in RUNS_DIR/TASK")
+    parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2"], help="the first two are compared (P)")
+    parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")
+    parser.add_argument("--step", type=int, default=100_000, help="the evaluation step to aggregate")
+    parser.add_argument("--scale", type=float, default=1000.0, help="returns are divided by this (DMC: 1000)")
+    parser.add_argument("--runs-dir", type=Path, default=Path("compare"), help="compare's output folders")
+    parser.add_argument("--reference", type=Path, default=None, help="published curves: DIR/NAME/TASK.csv")
+    parser.add_argument("--published", default="tdmpc2", help="the reference NAME to compare with")
+    parser.add_argument("--bootstrap-reps", type=int, default=2000, help="stratified-bootstrap replicates")
+    parser.add_argument("--no-action-dims", action="store_true", help="do not build the envs for their action dim")
+    parser.add_argument("--out", type=Path, required=True, help="where results.md and aggregate.png go")
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> str:
+    args = parse_args(argv)
+    if len(set(args.algos)) != len(args.algos):
+        raise ValueError(f"--algos has duplicates: {args.algos}.")
+    loaded = {task: load_task(args.runs_dir, task, args.algos, args.seeds, args.step) for task in args.tasks}
+    tasks = [scores for scores in loaded.values() if scores is not None]
+    missing = [task for task, scores in loaded.items() if scores is None]
+    dims = None if args.no_action_dims else action_dims([task.name for task in tasks])
+    text = report(
+        tasks,
+        missing,
+        args.algos,
+        args.step,
+        args.scale,
+        args.bootstrap_reps,
+        args.out,
+        args.reference,
+        args.published,
+        dims,
+    )
+    print(text)
+    return text
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except ValueError as error:
+        raise SystemExit(f"aggregate: error: {error}") from None

@@ -1,0 +1,110 @@
+"""The cross-task aggregate (``python -m sb3_tdmpc_pc2.aggregate``) against hand-computed figures."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_tdmpc_pc2 import aggregate
+
+# Returns at step 100 per task and algorithm, seeds 0, 1, 2 (step 50 is an earlier evaluation).
+FINAL = {
+    "task-a": {"x": [1000.0, 800.0, 700.0], "y": [700.0, 650.0, 600.0]},
+    "task-b": {"x": [600.0, 500.0, 0.0], "y": [550.0, 450.0, 350.0]},
+}
+
+
+def write_run(root: Path, task: str, algo: str, seed: int, steps: list[int], returns: list[float]) -> None:
+    run = root / task / "runs" / algo / f"seed_{seed}"
+    run.mkdir(parents=True)
+    rows = ["timesteps,mean_reward,mean_reward_pi,q_estimate,mc_return,value_bias_pct"]
+    rows += [f"{s},{r},{r},1.0,1.0,{10.0 * (seed + 1)}" for s, r in zip(steps, returns, strict=True)]
+    (run / "evaluations.csv").write_text("\n".join(rows) + "\n")
+    (run / "run.json").write_text(
+        json.dumps({"attempts": [{"seconds": 600.0}], "done": True, "steps": steps[-1], "timesteps_requested": 100})
+    )
+
+
+@pytest.fixture
+def runs(tmp_path: Path) -> Path:
+    root = tmp_path / "compare"
+    for task, per_algo in FINAL.items():
+        for algo, finals in per_algo.items():
+            for seed, final in enumerate(finals):
+                write_run(root, task, algo, seed, [50, 100], [final / 2, final])
+    # task-c: seed 2 of y only reached step 50, so the task is left out of the aggregate at step 100
+    for algo in ("x", "y"):
+        for seed in range(3):
+            steps = [50] if (algo, seed) == ("y", 2) else [50, 100]
+            write_run(root, "task-c", algo, seed, steps, [100.0] * len(steps))
+    reference = tmp_path / "reference" / "tdmpc2"
+    reference.mkdir(parents=True)
+    (reference / "task-a.csv").write_text("step,reward,seed\n0,1.0,0\n100,800.0,0\n100,900.0,1\n")
+    (reference / "task-b.csv").write_text("step,reward,seed\n100,500.0,0\n100,600.0,1\n")
+    return tmp_path
+
+
+def _main(runs: Path, *extra: str) -> str:
+    return aggregate.main(
+        [
+            "--tasks", "task-a", "task-b", "task-c",
+            "--algos", "x", "y",
+            "--step", "100",
+            "--runs-dir", str(runs / "compare"),
+            "--reference", str(runs / "reference"),
+            "--bootstrap-reps", "200",
+            "--no-action-dims",
+            "--out", str(runs / "out"),
+            *extra,
+        ]
+    )  # fmt: skip
+
+
+def test_aggregate_figures_match_hand_computed_values(runs: Path) -> None:
+    text = _main(runs)
+    # x pooled / 1000: [0, .5, .6, .7, .8, 1.0]: IQM drops one run at each end -> 0.65; the mean is 0.6
+    assert re.search(r"\| x \| 0\.650 \[[\d.]+, [\d.]+\] \| 0\.600 \[", text)
+    # y pooled: [.35, .45, .55, .6, .65, .7] -> IQM mean(.45, .55, .6, .65) = 0.5625, mean 0.55
+    assert re.search(r"\| y \| 0\.562 \[[\d.]+, [\d.]+\] \| 0\.550 \[", text)
+    # P(x > y): task a 8.5 / 9 (one tie counts half), task b 5 / 9 -> 0.75
+    assert "P(x > y), averaged over tasks: 0.750 [" in text
+    # published means 850 and 550; y's IQM (the mean of 3 seeds) 650 and 450
+    assert "| task-a | – | 833.3 | 0.980 | +20.0 | 650.0 | 0.765 | +20.0 | 850.0 |" in text
+    assert "| task-b | – | 366.7 | 0.667 | +20.0 | 450.0 | 0.818 | +20.0 | 550.0 |" in text
+    assert f"y **{np.mean([650 / 850, 450 / 550]):.3f}**" in text
+    assert "Not yet complete (left out): task-c." in text
+    assert (runs / "out" / "aggregate.png").stat().st_size > 10_000
+    stored = json.loads((runs / "out" / "scores.json").read_text())
+    assert stored["tasks"] == ["task-a", "task-b"]
+    assert stored["scores"]["x"] == [[1.0, 0.6], [0.8, 0.5], [0.7, 0.0]]
+
+
+def test_intervals_contain_the_point_and_the_pair_order_matters(runs: Path) -> None:
+    scores = {
+        "x": np.array([[1.0, 0.6], [0.8, 0.5], [0.7, 0.0]]),
+        "y": np.array([[0.7, 0.55], [0.65, 0.45], [0.6, 0.35]]),
+    }
+    estimates = aggregate.aggregate_estimates(scores, reps=300)
+    for algo in scores:
+        for stat in ("iqm", "mean"):
+            point, (low, high) = estimates[algo][stat]
+            assert low <= point <= high
+    forward, _ = aggregate.probability_of_improvement(scores["x"], scores["y"], reps=100)
+    backward, _ = aggregate.probability_of_improvement(scores["y"], scores["x"], reps=100)
+    assert forward == pytest.approx(0.75) and backward == pytest.approx(0.25)
+
+
+def test_no_complete_task_is_a_clear_error(runs: Path) -> None:
+    with pytest.raises(ValueError, match=r"No task has every run evaluated at step 100.*task-c"):
+        aggregate.main(
+            ["--tasks", "task-c", "--algos", "x", "y", "--step", "100", "--runs-dir", str(runs / "compare"),
+             "--no-action-dims", "--out", str(runs / "out")]
+        )  # fmt: skip
+
+
+def test_action_dims_from_the_registered_envs() -> None:
+    assert aggregate.action_dims(["Pendulum-v1", "no-such-env-v0"]) == {"Pendulum-v1": 1, "no-such-env-v0": None}
