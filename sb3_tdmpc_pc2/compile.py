@@ -66,9 +66,19 @@ def compile_options(device: th.device | str | None) -> dict[str, Any]:
     compiled functions make the same draws as the eager ones (equal results for equal seeds, and
     deterministic planning stays repeatable). On CPU, ``cpp_wrapper``: the generated kernels are called
     from C++ rather than from a Python frame per kernel (a third faster again for the small models).
+
+    No size, alignment or scalar asserts in the generated code: they re-check every input's sizes and strides
+    at each call (~220 tensors for a whole update), which Dynamo's guards already check, as does the
+    ``guard_key`` of :func:`maybe_compile` when the guards are skipped. Without them a cpu_small plan and update
+    are ~5 % faster and compile ~10 % sooner.
     """
     device = th.device(device) if device is not None else th.device("cpu")
-    options: dict[str, Any] = {"fallback_random": True}
+    options: dict[str, Any] = {
+        "fallback_random": True,
+        "size_asserts": False,
+        "alignment_asserts": False,
+        "scalar_asserts": False,
+    }
     if device.type == "cpu":
         options["cpp_wrapper"] = True
     return options
