@@ -267,7 +267,7 @@ def report(
         ]
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    labels = list(algos) + ([f"{published} (published)"] if published_mean is not None else [])
+    labels = list(algos) + ([f"{published} (published mean)"] if published_mean is not None else [])
     for i, algo in enumerate(algos):
         point, (low, high) = estimates[algo]["iqm"]
         axes[0].errorbar([point], [i], xerr=[[point - low], [high - point]], fmt="o", capsize=5)
