@@ -96,6 +96,30 @@ def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
     return x * keep
 
 
+def affine(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None) -> th.Tensor:
+    """``F.linear(x, weight, bias)``. Compiled for a CPU, the matmul and the bias add stay apart: Inductor would
+    make them one ``addmm``, which first copies the broadcast bias into its output (an expand and a copy per
+    layer, ~80 per cpu_small plan), while a separate add fuses into the LayerNorm or activation that follows
+    (a cpu_small plan is ~10 % faster). Eager code keeps ``F.linear``."""
+    if bias is None or not th.compiler.is_compiling() or x.device.type != "cpu":
+        return F.linear(x, weight, bias)
+    return th.matmul(x, weight.t()) + bias
+
+
+def batched_affine(bias: th.Tensor, x: th.Tensor, weight: th.Tensor) -> th.Tensor:
+    """``th.baddbmm(bias, x, weight)``, split like :func:`affine` when compiled for a CPU."""
+    if not th.compiler.is_compiling() or x.device.type != "cpu":
+        return th.baddbmm(bias, x, weight)
+    return th.bmm(x, weight) + bias
+
+
+class Linear(nn.Linear):
+    """``nn.Linear`` through :func:`affine` (the same parameters and state-dict keys)."""
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return affine(x, self.weight, self.bias)
+
+
 class Mish(nn.Module):
     """:func:`mish` as a module."""
 
@@ -103,7 +127,7 @@ class Mish(nn.Module):
         return mish(x)
 
 
-class NormedLinear(nn.Linear):
+class NormedLinear(Linear):
     """Linear -> (Dropout) -> LayerNorm -> activation, the block every TD-MPC2 network is made of."""
 
     def __init__(
@@ -136,7 +160,7 @@ def mlp(
     if simnorm_dim is not None:
         layers.append(NormedLinear(dims[-1], out_dim, activation=SimNorm(simnorm_dim)))
     else:
-        layers.append(nn.Linear(dims[-1], out_dim))
+        layers.append(Linear(dims[-1], out_dim))
     return nn.Sequential(*layers)
 
 
@@ -217,7 +241,7 @@ class EnsembleMLP(nn.Module):
             h = dropout(h, self.dropout)
         h = normalize(h, 0)
         for i in range(1, len(self.weights)):
-            h = th.baddbmm(param(self.biases[i]), h, param(self.weights[i]))
+            h = batched_affine(param(self.biases[i]), h, param(self.weights[i]))
             if i < len(self.ln_weights):
                 h = normalize(h, i)
         return h.reshape(n, *lead, h.shape[-1])
@@ -226,4 +250,16 @@ class EnsembleMLP(nn.Module):
         return f"num_members={self.num_members}, dims={self.dims}, dropout={self.dropout}"
 
 
-__all__ = ["EnsembleMLP", "Mish", "NormedLinear", "SimNorm", "init_weights", "mish", "mlp", "simnorm"]
+__all__ = [
+    "EnsembleMLP",
+    "Linear",
+    "Mish",
+    "NormedLinear",
+    "affine",
+    "batched_affine",
+    "SimNorm",
+    "init_weights",
+    "mish",
+    "mlp",
+    "simnorm",
+]

@@ -10,7 +10,7 @@ import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_tdmpc_pc2.layers import EnsembleMLP, NormedLinear, init_weights, mlp
+from sb3_tdmpc_pc2.layers import EnsembleMLP, NormedLinear, affine, init_weights, mlp
 from sb3_tdmpc_pc2.math import bin_centers, gaussian_log_prob, squashed_log_std, tanh_log_det_jacobian, two_hot_inv
 
 LOG_STD_MIN = -10.0
@@ -135,7 +135,7 @@ class WorldModel(nn.Module):
 
     def project_latent(self, z: th.Tensor, weights: RolloutWeights) -> th.Tensor:
         """The latent half of the stacked first layers (plus bias), for a start state shared by many actions."""
-        return F.linear(z, weights.weight[:, : weights.latent_dim], weights.bias)
+        return affine(z, weights.weight[:, : weights.latent_dim], weights.bias)
 
     def rollout_step(
         self, z: th.Tensor, action: th.Tensor, weights: RolloutWeights, projected: th.Tensor | None = None
@@ -147,7 +147,7 @@ class WorldModel(nn.Module):
         :return: next latent and scalar reward, equal to :meth:`next` and :meth:`reward_value`
         """
         if projected is None:
-            hidden = F.linear(th.cat([z, action], dim=-1), weights.weight, weights.bias)
+            hidden = affine(th.cat([z, action], dim=-1), weights.weight, weights.bias)
         else:
             hidden = projected + F.linear(action, weights.weight[:, weights.latent_dim :])
         hidden_dyn, hidden_rew = hidden.chunk(2, dim=-1)
