@@ -99,7 +99,7 @@ def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
 def affine(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None) -> th.Tensor:
     """``F.linear(x, weight, bias)``. Compiled for a CPU, the matmul and the bias add stay apart: Inductor would
     make them one ``addmm``, which first copies the broadcast bias into its output (an expand and a copy per
-    layer, ~80 per cpu_small plan), while a separate add fuses into the LayerNorm or activation that follows
+    layer, 68 in a cpu_small plan), while a separate add fuses into the LayerNorm or activation that follows
     (a cpu_small plan is ~10 % faster). Eager code keeps ``F.linear``."""
     if bias is None or not th.compiler.is_compiling() or x.device.type != "cpu":
         return F.linear(x, weight, bias)
