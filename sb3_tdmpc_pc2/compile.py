@@ -84,6 +84,19 @@ def compile_options(device: th.device | str | None) -> dict[str, Any]:
     return options
 
 
+#: Inductor cache-lock timeouts after which :func:`maybe_compile` stops retrying and stays eager.
+MAX_LOCK_TIMEOUTS = 3
+
+
+def _is_cache_lock_timeout(error: BaseException) -> bool:
+    """Whether ``error`` (or an error it wraps) is Inductor's timeout waiting for a cache file lock."""
+    while error is not None:
+        if "lock" in str(error) and "could not be acquired" in str(error):
+            return True
+        error = error.__cause__ or error.__context__  # type: ignore[assignment]  # walks to None
+    return False
+
+
 def _run(fn: Callable[..., Any], args: Any, kwargs: Any, trace_autograd: bool, skip_guards: bool) -> Any:
     with contextlib.ExitStack() as stack:
         if trace_autograd:
@@ -115,11 +128,16 @@ def maybe_compile(
     Shapes are static (``dynamic=False``): each new batch shape compiles once more, and after
     ``torch._dynamo.config.recompile_limit`` (8) shapes or model instances the function runs eagerly
     for new ones (``torch._dynamo.reset()`` between models forgets the old graphs).
+
+    A timeout on Inductor's cache lock (another process compiling the same graph held it too long, e.g.
+    while suspended) is transient: that call runs eagerly and the next compiles again, up to
+    :data:`MAX_LOCK_TIMEOUTS` times; any other failure falls back to eager for good.
     """
     if not enabled:
         return fn
     current: list[Callable[..., Any]] = [th.compile(fn, dynamic=False, options=compile_options(device))]
     last_key: list[Hashable] = [_NO_KEY]
+    lock_timeouts = [0]
 
     @functools.wraps(fn)
     def call(*args: Any, **kwargs: Any) -> Any:
@@ -139,6 +157,16 @@ def maybe_compile(
             last_key[0] = key
             return result
         except Exception as error:  # noqa: BLE001 - any compiler failure falls back to eager
+            if _is_cache_lock_timeout(error) and lock_timeouts[0] < MAX_LOCK_TIMEOUTS:
+                # Another process held Inductor's cache lock for longer than its timeout (it compiles the same
+                # graph, or was suspended meanwhile): transient, so this call runs eagerly and the next compiles.
+                lock_timeouts[0] += 1
+                warnings.warn(
+                    f"torch.compile of {fn.__name__} timed out on Inductor's cache lock ({error!r}); this call "
+                    "runs eagerly and the next one compiles again.",
+                    stacklevel=2,
+                )
+                return fn(*args, **kwargs)
             warnings.warn(f"torch.compile of {fn.__name__} failed ({error!r}); running it eagerly.", stacklevel=2)
             current[0] = fn
             call.fell_back = True  # type: ignore[attr-defined]  # a flag on the function object

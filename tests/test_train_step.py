@@ -255,3 +255,43 @@ def test_a_refused_trusted_call_reruns_with_guards(monkeypatch):
     for _ in range(3):
         th.testing.assert_close(doubled(x), 2 * x)
     assert calls == [False, True, False, True] and not doubled.fell_back
+
+
+def test_a_cache_lock_timeout_retries_the_compile_instead_of_staying_eager(monkeypatch):
+    """Seen in a real run: a suspended process held Inductor's cache lock, the other's compile timed out and it
+    trained eagerly (2-3x slower) for the rest of its run. A lock timeout is transient: compile again."""
+    from sb3_tdmpc_pc2 import compile as compile_module
+
+    attempts = []
+
+    def flaky_compile(fn, **kwargs):
+        def run(*args):
+            attempts.append(len(attempts))
+            if len(attempts) == 1:
+                raise RuntimeError(
+                    "Timeout: The file lock '/tmp/torchinductor_x/locks/abc.lock' could not be acquired."
+                )
+            return fn(*args)
+
+        return run
+
+    monkeypatch.setattr(compile_module.th, "compile", flaky_compile)
+    doubled = compile_module.maybe_compile(lambda x: 2 * x, True)
+    x = th.ones(3)
+    with pytest.warns(UserWarning, match="cache lock"):
+        th.testing.assert_close(doubled(x), 2 * x)  # this call eagerly
+    th.testing.assert_close(doubled(x), 2 * x)  # the next compiled again
+    assert attempts == [0, 1] and not doubled.fell_back
+
+    def always_locked(fn, **kwargs):
+        def run(*args):
+            raise RuntimeError("Timeout: The file lock 'x.lock' could not be acquired.")
+
+        return run
+
+    monkeypatch.setattr(compile_module.th, "compile", always_locked)
+    stuck = compile_module.maybe_compile(lambda x: 2 * x, True)
+    with pytest.warns(UserWarning):
+        for _ in range(compile_module.MAX_LOCK_TIMEOUTS + 1):
+            th.testing.assert_close(stuck(x), 2 * x)
+    assert stuck.fell_back  # gives up after MAX_LOCK_TIMEOUTS
