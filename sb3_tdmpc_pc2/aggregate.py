@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tdmpc_pc2.compare import load_reference, load_runs
+from sb3_tdmpc_pc2.compare import bootstrap, load_reference, load_runs
 
 
 @dataclass
@@ -39,16 +38,16 @@ class TaskScores:
     value_bias: dict[str, np.ndarray] = field(default_factory=dict)
     minutes: dict[str, np.ndarray] = field(default_factory=dict)
 
+    def _index(self, algo: str, step: int) -> int:
+        return int(np.flatnonzero(self.timesteps[algo] == step)[0])
+
     def at(self, algo: str, step: int) -> np.ndarray:
         """Returns of every seed at exactly ``step``, ``(seeds,)``."""
-        index = int(np.flatnonzero(self.timesteps[algo] == step)[0])
-        return self.returns[algo][:, index]
+        return self.returns[algo][:, self._index(algo, step)]
 
     def bias_at(self, algo: str, step: int) -> np.ndarray | None:
-        if algo not in self.value_bias:
-            return None
-        index = int(np.flatnonzero(self.timesteps[algo] == step)[0])
-        return self.value_bias[algo][:, index]
+        """π's value bias (%) of every seed at ``step``; ``None`` for an algorithm without it."""
+        return self.value_bias[algo][:, self._index(algo, step)] if algo in self.value_bias else None
 
 
 def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int) -> TaskScores | None:
@@ -83,16 +82,6 @@ def published_at(reference: Path | None, name: str, task: str, step: int) -> np.
     return rewards if rewards.size else None
 
 
-def _bootstrap(score_dict: dict[str, Any], aggregate: Any, reps: int, seed: int) -> tuple[dict, dict]:
-    from rliable import library
-
-    with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
-        warnings.simplefilter("ignore", FutureWarning)
-        return library.get_interval_estimates(
-            score_dict, aggregate, reps=reps, random_state=np.random.RandomState(seed)
-        )
-
-
 def aggregate_estimates(scores: dict[str, np.ndarray], reps: int, seed: int = 0) -> dict[str, dict[str, Any]]:
     """IQM and mean over runs and tasks of ``scores[algo]`` ``(runs, tasks)``, with 95 % CIs.
 
@@ -103,7 +92,7 @@ def aggregate_estimates(scores: dict[str, np.ndarray], reps: int, seed: int = 0)
     def both(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
 
-    points, cis = _bootstrap(scores, both, reps, seed)
+    points, cis = bootstrap(scores, both, reps, seed)
     return {
         algo: {
             "iqm": (float(points[algo][0]), (float(cis[algo][0, 0]), float(cis[algo][1, 0]))),
@@ -119,7 +108,7 @@ def probability_of_improvement(
     """P(X > Y) of runs ``x`` over ``y`` (both ``(runs, tasks)``), averaged over tasks, with its 95 % CI."""
     from rliable import metrics
 
-    points, cis = _bootstrap({"pair": (x, y)}, metrics.probability_of_improvement, reps, seed)
+    points, cis = bootstrap({"pair": (x, y)}, metrics.probability_of_improvement, reps, seed)
     ci = np.asarray(cis["pair"]).ravel()
     return float(np.asarray(points["pair"]).ravel()[0]), (float(ci[0]), float(ci[1]))
 
@@ -130,13 +119,10 @@ def iqm_curve(tasks: Sequence[TaskScores], algo: str, scale: float, reps: int) -
 
     steps = np.array(sorted(set.intersection(*(set(task.timesteps[algo].tolist()) for task in tasks))))
     stacked = np.stack(
-        [
-            np.stack([task.returns[algo][:, np.flatnonzero(task.timesteps[algo] == s)[0]] for s in steps], -1)
-            for task in tasks
-        ],
+        [np.stack([task.at(algo, int(s)) for s in steps], -1) for task in tasks],
         axis=1,
     )  # (runs, tasks, steps)
-    points, cis = _bootstrap(
+    points, cis = bootstrap(
         {algo: stacked / scale},
         lambda x: np.array([metrics.aggregate_iqm(x[..., i]) for i in range(len(steps))]),
         reps,

@@ -551,12 +551,26 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
 Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
 
 
+def bootstrap(
+    score_dict: dict[str, Any], aggregate: Callable[..., Any], reps: int, seed: int = 0
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """rliable's ``get_interval_estimates`` (95 % stratified-bootstrap CIs), ``seed`` passed as its
+    ``random_state``. Point estimates are exact; the CI bounds still vary in the third decimal between calls."""
+    from rliable import library
+
+    with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
+        warnings.simplefilter("ignore", FutureWarning)
+        return library.get_interval_estimates(
+            score_dict, aggregate, reps=reps, random_state=np.random.RandomState(seed)
+        )
+
+
 def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> Estimates:
     """IQM and mean over runs of ``scores`` ``(runs, steps)`` per step, with 95 % stratified-bootstrap CIs.
 
     :return: ``{"iqm": (point (steps,), ci (2, steps)), "mean": ...}``
     """
-    from rliable import library, metrics
+    from rliable import metrics
 
     n_steps = scores.shape[1]
 
@@ -564,11 +578,7 @@ def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> Estimate
         iqm = [metrics.aggregate_iqm(x[..., i]) for i in range(n_steps)]
         return np.array(iqm + [metrics.aggregate_mean(x[..., i]) for i in range(n_steps)])
 
-    with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
-        warnings.simplefilter("ignore", FutureWarning)
-        points, cis = library.get_interval_estimates(
-            {"run": scores[:, None, :]}, aggregate, reps=reps, random_state=np.random.RandomState(seed)
-        )
+    points, cis = bootstrap({"run": scores[:, None, :]}, aggregate, reps, seed)
     point, ci = points["run"], cis["run"]
     return {"iqm": (point[:n_steps], ci[:, :n_steps]), "mean": (point[n_steps:], ci[:, n_steps:])}
 
