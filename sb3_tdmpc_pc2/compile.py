@@ -99,7 +99,9 @@ def _is_cache_lock_timeout(error: BaseException) -> bool:
 
 def _run(fn: Callable[..., Any], args: Any, kwargs: Any, trace_autograd: bool, skip_guards: bool) -> Any:
     with contextlib.ExitStack() as stack:
-        if trace_autograd:
+        # The config only matters when Dynamo traces, which a call with its guards skipped never does (a
+        # cache miss is refused and rerun guarded); patching it costs ~10 us a call.
+        if trace_autograd and not skip_guards:
             stack.enter_context(th._dynamo.config.patch(trace_autograd_ops=True))
         if skip_guards:
             stack.enter_context(th.compiler.set_stance(skip_guard_eval_unsafe=True))

@@ -72,7 +72,11 @@ def _sparse_keep_multiplier(n: int, p: float, dtype: th.dtype, device: th.device
     """
     expected = n * p
     count = int(expected + _GAP_MARGIN_SIGMAS * math.sqrt(expected + 1.0)) + 64
-    gaps = th.empty(count, dtype=th.float64, device=device).geometric_(p)  # integer sums exact to 2^53
+    # Geometric(p) draws as ``Tensor.geometric_`` makes them (ceil(log(u) / log1p(-p)) of one uniform double
+    # each, the same values and generator state); compiled, ``geometric`` has no C++ shim and would go
+    # through Python on every call. Doubles: the integer sums are exact to 2^53.
+    uniform = th.empty(count, dtype=th.float64, device=device).uniform_()
+    gaps = th.ceil(th.log(uniform) / math.log1p(-p))
     positions = gaps.cumsum(0).sub(1.0).clamp(max=float(n)).long()
     keep = th.full((n + 1,), 1.0 / (1.0 - p), dtype=dtype, device=device)
     return keep.index_fill_(0, positions, 0.0)[:n]

@@ -1,9 +1,12 @@
 """Each hot-path optimisation returns the values of the straightforward computation (tolerance 1e-5)."""
 
+import math
+
 import pytest
 import torch as th
 import torch.nn.functional as F
 
+from sb3_tdmpc_pc2 import layers
 from sb3_tdmpc_pc2.layers import EnsembleMLP, mish
 from sb3_tdmpc_pc2.math import simnorm, two_hot_inv
 from sb3_tdmpc_pc2.planner import PlannerConfig, estimate_value, estimate_value_fast, plan
@@ -196,6 +199,25 @@ def test_dropout_covers_the_whole_tensor_up_to_its_last_entry():
     counts = dropped.sum(1).float()
     assert abs(counts.mean().item() - n * p) < 5 * (n * p * (1 - p) / calls) ** 0.5
     assert 0.7 < counts.var().item() / (n * p * (1 - p)) < 1.3
+
+
+@pytest.mark.parametrize("p", [0.01, 0.3])
+def test_dropout_gaps_are_geometric_draws(p):
+    """The gaps are ``Tensor.geometric_``'s own draws (the same values, and the generator left where it leaves
+    it), made from uniforms so that a compiled graph needs no Python fallback for ``aten.geometric``."""
+    from sb3_tdmpc_pc2.layers import _sparse_keep_multiplier
+
+    n = 5000
+    expected = n * p
+    count = int(expected + layers._GAP_MARGIN_SIGMAS * math.sqrt(expected + 1.0)) + 64
+    th.manual_seed(3)
+    gaps = th.empty(count, dtype=th.float64).geometric_(p)
+    after = th.rand(3)
+    positions = gaps.cumsum(0).sub(1.0).clamp(max=float(n)).long()
+    keep = th.full((n + 1,), 1.0 / (1.0 - p)).index_fill_(0, positions, 0.0)[:n]
+    th.manual_seed(3)
+    th.testing.assert_close(_sparse_keep_multiplier(n, p, th.float32, th.device("cpu")), keep, rtol=0, atol=0)
+    th.testing.assert_close(th.rand(3), after, rtol=0, atol=0)
 
 
 def test_losses_trace_as_one_graph_each_with_dropout_on(world_model):
