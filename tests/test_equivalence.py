@@ -218,6 +218,11 @@ def test_dropout_gaps_are_geometric_draws(p):
     th.manual_seed(3)
     th.testing.assert_close(_sparse_keep_multiplier(n, p, th.float32, th.device("cpu")), keep, rtol=0, atol=0)
     th.testing.assert_close(th.rand(3), after, rtol=0, atol=0)
+    from torch.fx.experimental.proxy_tensor import make_fx
+
+    traced = make_fx(lambda: _sparse_keep_multiplier(n, p, th.float32, th.device("cpu")))()
+    ops = {str(node.target) for node in traced.graph.nodes if node.op == "call_function"}
+    assert not any("geometric" in op for op in ops), ops
 
 
 def test_losses_trace_as_one_graph_each_with_dropout_on(world_model):
