@@ -4,11 +4,16 @@ stratified-bootstrap CIs, the probability that one algorithm improves on another
 ``python -m sb3_tdmpc_pc2.aggregate --tasks walker-walk cheetah-run finger-spin --algos tdmpcpc2 tdmpc2
 --step 100000 --reference results/reference --out results/dmc``
 
-Each task's runs are read from ``RUNS_DIR/TASK`` (``compare``'s default ``--out``). A task enters the
-aggregate only when every run of every algorithm has been evaluated at ``--step``; the others are listed as
-missing, so the command can be rerun while a queue of tasks is still running. Returns are divided by
-``--scale`` (1000, DMControl's maximum return). Writes ``results.md`` and ``aggregate.png`` (the interval
-estimates at ``--step`` and the IQM over the steps every included task has) into ``--out``.
+Each task's runs are read from ``RUNS_DIR/TASK`` (``compare``'s default ``--out``): its ``runs/`` folders,
+or, where they are not kept, the ``evaluations.csv`` that ``compare`` writes beside its report (so
+``--runs-dir results`` aggregates the published results). A task found in neither may come from ``--scores``,
+the ``scores.json`` of an earlier aggregate at the same ``--step``: its runs' returns there, and the value
+bias the earlier table showed (its curves are not in that file, so the IQM-over-steps panel is then left
+out). A task enters the aggregate only when every run of every algorithm has been evaluated at ``--step``;
+the others are listed as missing, so the command can be rerun while a queue of tasks is still running.
+Returns are divided by ``--scale`` (1000, DMControl's maximum return). Writes ``results.md``, ``scores.json``
+and ``aggregate.png`` (the interval estimates at ``--step`` and the IQM over the steps every included task
+has) into ``--out``.
 
 The published reference is ``REFERENCE/PUBLISHED/TASK.csv`` (columns ``step, reward, seed``): its mean over
 seeds at ``--step``, per task, and the ratio of an algorithm's IQM to it.
@@ -25,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tdmpc_pc2.compare import bootstrap, load_reference, load_runs
+from sb3_tdmpc_pc2.compare import bootstrap, load_reference, load_runs, read_evaluations
 
 
 @dataclass
@@ -37,6 +42,13 @@ class TaskScores:
     returns: dict[str, np.ndarray]
     value_bias: dict[str, np.ndarray] = field(default_factory=dict)
     minutes: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the IQM over seeds of π's value bias at the step, where only that is known (a task from ``--scores``)
+    value_bias_iqm: dict[str, float] = field(default_factory=dict)
+    source: str = ""  #: where a task not read from its runs came from
+
+    @property
+    def has_curves(self) -> bool:
+        return all(len(steps) > 1 for steps in self.timesteps.values())
 
     def _index(self, algo: str, step: int) -> int:
         return int(np.flatnonzero(self.timesteps[algo] == step)[0])
@@ -45,21 +57,26 @@ class TaskScores:
         """Returns of every seed at exactly ``step``, ``(seeds,)``."""
         return self.returns[algo][:, self._index(algo, step)]
 
-    def bias_at(self, algo: str, step: int) -> np.ndarray | None:
-        """π's value bias (%) of every seed at ``step``; ``None`` for an algorithm without it."""
-        return self.value_bias[algo][:, self._index(algo, step)] if algo in self.value_bias else None
+    def bias_iqm(self, algo: str, step: int) -> float | None:
+        """The IQM over seeds of π's value bias (%) at ``step``; ``None`` for an algorithm without it."""
+        if algo in self.value_bias:
+            return _iqm(self.value_bias[algo][:, self._index(algo, step)])
+        return self.value_bias_iqm.get(algo)
 
 
 def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int) -> TaskScores | None:
     """The task's scores when every run of every algorithm was evaluated at ``step``; otherwise ``None``."""
     out = runs_dir / task
-    for algo in algos:
-        for seed in range(seeds):
-            info = out / "runs" / algo / f"seed_{seed}" / "run.json"
-            csv = info.with_name("evaluations.csv")
-            if not info.exists() or not csv.exists():
-                return None
-    runs = load_runs(out, algos, range(seeds))
+    folders = [out / "runs" / algo / f"seed_{seed}" for algo in algos for seed in range(seeds)]
+    if all((run / "run.json").exists() and (run / "evaluations.csv").exists() for run in folders):
+        runs = load_runs(out, algos, range(seeds))
+    elif (out / "evaluations.csv").exists():
+        try:
+            runs = read_evaluations(out / "evaluations.csv", algos, range(seeds))
+        except ValueError:
+            return None
+    else:
+        return None
     if any(step not in runs[algo]["timesteps"] for algo in algos):
         return None
     return TaskScores(
@@ -69,6 +86,41 @@ def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step:
         {algo: runs[algo]["value_bias_pct"] for algo in algos if "value_bias_pct" in runs[algo]},
         {algo: runs[algo]["seconds"] / 60 for algo in algos},
     )
+
+
+def load_scores(path: Path, tasks: Sequence[str], algos: Sequence[str], step: int, scale: float) -> list[TaskScores]:
+    """``tasks`` as an earlier aggregate's ``scores.json`` holds them at ``step`` (the ones it lacks are skipped).
+
+    :raises ValueError: when the file is of another step or scale, or lacks one of ``algos``
+    """
+    stored = json.loads(path.read_text())
+    if stored["step"] != step or stored["scale"] != scale:
+        raise ValueError(
+            f"{path} holds scores at step {stored['step']} / {stored['scale']:g}, not at --step {step} / "
+            f"--scale {scale:g}: pass the scores.json of an aggregate at the same step and scale."
+        )
+    absent = [algo for algo in algos if algo not in stored["scores"]]
+    if absent:
+        raise ValueError(f"{path} has no scores of {', '.join(absent)}; it holds {', '.join(stored['scores'])}.")
+    bias = stored.get("value_bias_iqm", {})
+    loaded = []
+    for task in tasks:
+        if task not in stored["tasks"]:
+            continue
+        column = stored["tasks"].index(task)
+        loaded.append(
+            TaskScores(
+                task,
+                {algo: np.array([step]) for algo in algos},
+                {
+                    algo: np.asarray(stored["scores"][algo], dtype=float)[:, column : column + 1] * scale
+                    for algo in algos
+                },
+                value_bias_iqm={algo: bias[algo][task] for algo in algos if bias.get(algo, {}).get(task) is not None},
+                source=str(path),
+            )
+        )
+    return loaded
 
 
 def published_at(reference: Path | None, name: str, task: str, step: int) -> np.ndarray | None:
@@ -183,10 +235,19 @@ def report(
         return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
     names = [task.name for task in tasks]
+    from_scores = [task for task in tasks if task.source]
     lines = [
         f"# Aggregate over {len(tasks)} tasks at {step} steps",
         "",
         f"Tasks: {', '.join(names)}." + (f" Not yet complete (left out): {', '.join(missing)}." if missing else ""),
+    ]
+    if from_scores:
+        lines.append(
+            f"The scores at {step} of {', '.join(task.name for task in from_scores)} come from "
+            f"{', '.join(sorted({task.source for task in from_scores}))} (an earlier aggregate; their runs are not "
+            "on disk, so the figure has no IQM-over-steps panel)."
+        )
+    lines += [
         f"Returns / {scale:g}; {scores[algos[0]].shape[0]} seeds per task; IQM and mean over all runs of all tasks, "
         f"95 % stratified-bootstrap CIs ({reps} replicates, rliable).",
         "",
@@ -231,11 +292,11 @@ def report(
             iqm = _iqm(returns)
             if ref is not None:
                 ratios[algo].append(iqm / ref.mean())
-            bias = task.bias_at(algo, step)
+            bias = task.bias_iqm(algo, step)
             cells += [
                 f"{iqm:.1f}",
                 f"{iqm / ref.mean():.3f}" if ref is not None else "–",
-                f"{_iqm(bias):+.1f}" if bias is not None else "–",
+                f"{bias:+.1f}" if bias is not None else "–",
             ]
         dim = dims.get(task.name)
         published_cell = f"{ref.mean():.1f}" if ref is not None else "–"
@@ -252,7 +313,9 @@ def report(
             ),
         ]
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    curves = all(task.has_curves for task in tasks)
+    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(11 if curves else 5.5, 4), squeeze=False)
+    axes = axes[0]
     labels = list(algos) + ([f"{published} (published mean)"] if published_mean is not None else [])
     for i, algo in enumerate(algos):
         point, (low, high) = estimates[algo]["iqm"]
@@ -262,15 +325,16 @@ def report(
     axes[0].set_yticks(range(len(labels)), labels)
     axes[0].set(title=f"IQM of return / {scale:g} at {step} steps, 95% CI", xlabel="normalised return")
     axes[0].grid(alpha=0.3)
-    for algo in algos:
-        steps, point, ci = iqm_curve(tasks, algo, scale, reps)
-        axes[1].plot(steps, point, label=algo)
-        axes[1].fill_between(steps, ci[0], ci[1], alpha=0.25)
-    if published_mean is not None:
-        axes[1].plot([step], [published_mean], "D", color="k", label=f"{published} (published mean)")
-    axes[1].set(title=f"IQM over {len(tasks)} tasks", xlabel="environment steps", ylabel="normalised return")
-    axes[1].grid(alpha=0.3)
-    axes[1].legend(fontsize=8)
+    if curves:
+        for algo in algos:
+            steps, point, ci = iqm_curve(tasks, algo, scale, reps)
+            axes[1].plot(steps, point, label=algo)
+            axes[1].fill_between(steps, ci[0], ci[1], alpha=0.25)
+        if published_mean is not None:
+            axes[1].plot([step], [published_mean], "D", color="k", label=f"{published} (published mean)")
+        axes[1].set(title=f"IQM over {len(tasks)} tasks", xlabel="environment steps", ylabel="normalised return")
+        axes[1].grid(alpha=0.3)
+        axes[1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "aggregate.png", dpi=120)
     plt.close(fig)
@@ -278,7 +342,15 @@ def report(
     text = "\n".join(lines) + "\n"
     (out / "results.md").write_text(text)
     (out / "scores.json").write_text(
-        json.dumps({"step": step, "scale": scale, "tasks": names, "scores": {a: s.tolist() for a, s in scores.items()}})
+        json.dumps(
+            {
+                "step": step,
+                "scale": scale,
+                "tasks": names,
+                "scores": {algo: score.tolist() for algo, score in scores.items()},
+                "value_bias_iqm": {algo: {task.name: task.bias_iqm(algo, step) for task in tasks} for algo in algos},
+            }
+        )
     )
     return text
 
@@ -302,6 +374,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--scale", type=float, default=1000.0, help="returns are divided by this (DMC: 1000)")
     parser.add_argument("--runs-dir", type=Path, default=Path("compare"), help="compare's output folders")
     parser.add_argument("--reference", type=Path, default=None, help="published curves: DIR/NAME/TASK.csv")
+    parser.add_argument(
+        "--scores", type=Path, default=None, help="an earlier aggregate's scores.json for tasks not in RUNS_DIR"
+    )
     parser.add_argument("--published", default="tdmpc2", help="the reference NAME to compare with")
     parser.add_argument("--bootstrap-reps", type=int, default=2000, help="stratified-bootstrap replicates")
     parser.add_argument("--no-action-dims", action="store_true", help="do not build the envs for their action dim")
@@ -314,6 +389,10 @@ def main(argv: Sequence[str] | None = None) -> str:
     if len(set(args.algos)) != len(args.algos):
         raise ValueError(f"--algos has duplicates: {args.algos}.")
     loaded = {task: load_task(args.runs_dir, task, args.algos, args.seeds, args.step) for task in args.tasks}
+    if args.scores is not None:
+        absent = [task for task, scores in loaded.items() if scores is None]
+        for scores in load_scores(args.scores, absent, args.algos, args.step, args.scale):
+            loaded[scores.name] = scores
     tasks = [scores for scores in loaded.values() if scores is not None]
     missing = [task for task, scores in loaded.items() if scores is None]
     dims = None if args.no_action_dims else action_dims([task.name for task in tasks])

@@ -36,7 +36,10 @@ Results, in ``--out`` (default ``compare/ENV``):
 * ``learning_curves.png``: IQM and mean return with 95 % stratified-bootstrap CIs (rliable), with
   published curves from ``--reference DIR`` (``DIR/NAME/ENV.csv`` with columns ``step, reward, seed``);
 * ``value_bias.png``: the nominal policy's value bias ``100 (Q - V) / |V|`` and ``Q`` against ``V``;
-* ``results.md``: the table of final returns and value biases.
+* ``results.md``: the table of final returns and value biases;
+* ``evaluations.csv``: every run's evaluations in one table (``algo, seed, timesteps``, the metrics above,
+  ``run_seconds``), the data behind the report, small enough to publish beside it. ``aggregate`` reads it
+  where the ``runs/`` folders are not kept.
 """
 
 from __future__ import annotations
@@ -547,6 +550,59 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
     return results
 
 
+#: The columns of the published ``evaluations.csv`` before the metrics, and the run's wall-clock after them.
+EVALUATION_KEYS = ("algo", "seed", "timesteps")
+RUN_SECONDS = "run_seconds"
+
+
+def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> None:
+    """Every run's evaluations in one long table (a row per algo, seed and evaluation): see :func:`read_evaluations`."""
+    import pandas as pd
+
+    frames = []
+    for algo, data in results.items():
+        metrics = [key for key in ("mean_reward", *BIAS_COLUMNS) if key in data]
+        for seed in range(data["mean_reward"].shape[0]):
+            frame = pd.DataFrame({key: data[key][seed] for key in metrics})
+            frame.insert(0, "timesteps", data["timesteps"])
+            frame.insert(0, "seed", seed)
+            frame.insert(0, "algo", algo)
+            frame[RUN_SECONDS] = float(data["seconds"][seed])
+            frames.append(frame)
+    text = pd.concat(frames).to_csv(index=False, float_format="%.8g")
+    _atomic_write(path, lambda file: file.write(text.encode()))
+
+
+def read_evaluations(path: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
+    """:func:`load_runs`'s arrays from a published ``evaluations.csv`` (:func:`write_evaluations`).
+
+    :raises ValueError: when an algorithm or seed is not in the table
+    """
+    import pandas as pd
+
+    table = pd.read_csv(path)
+    results = {}
+    for algo in algos:
+        runs = [table[(table["algo"] == algo) & (table["seed"] == seed)] for seed in seeds]
+        absent = [seed for seed, run in zip(seeds, runs, strict=True) if run.empty]
+        if absent:
+            raise ValueError(
+                f"{path} has no evaluations of {algo} seed(s) {absent}; it holds {sorted(set(table['algo']))}."
+            )
+        steps = sorted(set.intersection(*(set(run["timesteps"]) for run in runs)))
+        runs = [run.drop_duplicates("timesteps", keep="last").set_index("timesteps").loc[steps] for run in runs]
+        metrics = [key for key in ("mean_reward", *BIAS_COLUMNS) if key in table and runs[0][key].notna().all()]
+        results[algo] = {
+            "timesteps": np.array(steps),
+            "seconds": np.array([float(run[RUN_SECONDS].iloc[0]) for run in runs]),
+            "steps_run": np.array([steps[-1]] * len(runs)),
+            "steps_requested": np.array([steps[-1]] * len(runs)),
+        }
+        for key in metrics:
+            results[algo][key] = np.stack([run[key].to_numpy(dtype=float) for run in runs])
+    return results
+
+
 #: ``{"iqm": (point, ci), "mean": (point, ci)}``, as :func:`interval_estimates` returns them
 Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
 
@@ -598,7 +654,8 @@ def report(
     reference: Path | None = None,
     report_steps: Sequence[int] = (),
 ) -> str:
-    """Write ``learning_curves.png``, ``value_bias.png`` and ``results.md``; return the Markdown.
+    """Write ``learning_curves.png``, ``value_bias.png``, ``results.md`` and ``evaluations.csv``; return the
+    Markdown.
 
     :param report_steps: also tabulate IQM, mean and value bias at these steps (the last evaluation at or
         before each), beside the published curves' mean there
@@ -694,6 +751,7 @@ def report(
         lines += ["", f"Steps are those run: {'; '.join(overshoots)} (it stops only at the end of a rollout)."]
     text = "\n".join(lines) + "\n"
     (out / "results.md").write_text(text)
+    write_evaluations(out / "evaluations.csv", results)
     return text
 
 

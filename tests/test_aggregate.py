@@ -108,3 +108,59 @@ def test_no_complete_task_is_a_clear_error(runs: Path) -> None:
 
 def test_action_dims_from_the_registered_envs() -> None:
     assert aggregate.action_dims(["Pendulum-v1", "no-such-env-v0"]) == {"Pendulum-v1": 1, "no-such-env-v0": None}
+
+
+def _points(report: str) -> str:
+    """The report without its CI bounds."""
+    return re.sub(r" \[[\d.]+, [\d.]+\]", "", report)
+
+
+def test_published_evaluations_round_trip_and_stand_in_for_the_runs(runs: Path) -> None:
+    import shutil
+
+    from sb3_tdmpc_pc2.compare import load_runs, read_evaluations, write_evaluations
+
+    from_runs = _main(runs)
+    for task in FINAL:
+        folder = runs / "compare" / task
+        loaded = load_runs(folder, ["x", "y"], range(3))
+        write_evaluations(folder / "evaluations.csv", loaded)
+        back = read_evaluations(folder / "evaluations.csv", ["x", "y"], range(3))
+        for algo in loaded:
+            assert set(back[algo]) == set(loaded[algo])
+            for key in ("timesteps", "seconds", "mean_reward", "value_bias_pct", "q_estimate"):
+                np.testing.assert_allclose(back[algo][key], loaded[algo][key])
+        shutil.rmtree(folder / "runs")
+    # the published tables alone give the same aggregate (the CI bounds vary between bootstrap calls)
+    assert _points(_main(runs)) == _points(from_runs)
+    with pytest.raises(ValueError, match=r"no evaluations of z seed\(s\) \[0, 1, 2\]; it holds \['x', 'y'\]"):
+        read_evaluations(runs / "compare" / "task-a" / "evaluations.csv", ["z"], range(3))
+
+
+def test_tasks_from_an_earlier_scores_file(runs: Path) -> None:
+    import shutil
+
+    first = _main(runs)
+    import matplotlib.image
+
+    assert matplotlib.image.imread(runs / "out" / "aggregate.png").shape[1] == 1320  # intervals and curves
+    earlier = runs / "earlier_scores.json"
+    shutil.copy(runs / "out" / "scores.json", earlier)
+    assert json.loads(earlier.read_text())["value_bias_iqm"]["y"] == {"task-a": 20.0, "task-b": 20.0}
+    shutil.rmtree(runs / "compare" / "task-a" / "runs")  # task-a's runs are gone; its scores remain
+    without = _main(runs)
+    assert "task-a" not in without.split("\n| task |")[1]  # left out without --scores
+    merged = _main(runs, "--scores", str(earlier))
+
+    def tables(report: str) -> list[str]:
+        return [line for line in _points(report).splitlines() if line.startswith(("| x |", "| y |", "P(x", "| task-"))]
+
+    assert tables(merged) == tables(first)
+    assert f"The scores at 100 of task-a come from {earlier} (an earlier aggregate" in merged
+    assert matplotlib.image.imread(runs / "out" / "aggregate.png").shape[1] == 660  # no curves: one panel
+    stored = json.loads((runs / "out" / "scores.json").read_text())
+    assert stored["tasks"] == ["task-a", "task-b"] and stored["scores"]["x"] == [[1.0, 0.6], [0.8, 0.5], [0.7, 0.0]]
+    stale = json.loads(earlier.read_text()) | {"step": 50}
+    earlier.write_text(json.dumps(stale))
+    with pytest.raises(ValueError, match=r"scores at step 50 / 1000, not at --step 100 / --scale 1000"):
+        _main(runs, "--scores", str(earlier))
