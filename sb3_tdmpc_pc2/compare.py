@@ -550,13 +550,13 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
     return results
 
 
-#: The columns of the published ``evaluations.csv`` before the metrics, and the run's wall-clock after them.
-EVALUATION_KEYS = ("algo", "seed", "timesteps")
+#: The column of the published ``evaluations.csv`` that holds each run's wall-clock seconds (all attempts).
 RUN_SECONDS = "run_seconds"
 
 
 def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> None:
-    """Every run's evaluations in one long table (a row per algo, seed and evaluation): see :func:`read_evaluations`."""
+    """Every run's evaluations in one long table, a row per algo, seed and evaluation (``results`` as
+    :func:`load_runs` loads seeds ``0 .. N-1``): see :func:`read_evaluations`."""
     import pandas as pd
 
     frames = []
