@@ -314,7 +314,7 @@ def report(
         ]
 
     curves = all(task.has_curves for task in tasks)
-    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(11 if curves else 5.5, 4), squeeze=False)
+    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(11 if curves else 6.5, 4), squeeze=False)
     axes = axes[0]
     labels = list(algos) + ([f"{published} (published mean)"] if published_mean is not None else [])
     for i, algo in enumerate(algos):
@@ -324,6 +324,7 @@ def report(
         axes[0].plot([published_mean], [len(algos)], "D", color="k")
     axes[0].set_yticks(range(len(labels)), labels)
     axes[0].set(title=f"IQM of return / {scale:g} at {step} steps, 95% CI", xlabel="normalised return")
+    axes[0].title.set_fontsize(10)
     axes[0].grid(alpha=0.3)
     if curves:
         for algo in algos:

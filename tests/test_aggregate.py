@@ -157,7 +157,7 @@ def test_tasks_from_an_earlier_scores_file(runs: Path) -> None:
 
     assert tables(merged) == tables(first)
     assert f"The scores at 100 of task-a come from {earlier} (an earlier aggregate" in merged
-    assert matplotlib.image.imread(runs / "out" / "aggregate.png").shape[1] == 660  # no curves: one panel
+    assert matplotlib.image.imread(runs / "out" / "aggregate.png").shape[1] == 780  # no curves: one panel
     stored = json.loads((runs / "out" / "scores.json").read_text())
     assert stored["tasks"] == ["task-a", "task-b"] and stored["scores"]["x"] == [[1.0, 0.6], [0.8, 0.5], [0.7, 0.0]]
     stale = json.loads(earlier.read_text()) | {"step": 50}
