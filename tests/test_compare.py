@@ -622,3 +622,17 @@ def test_cpu_small_configs_cover_every_registered_env():
         for name in names:
             entry = _entry(resolved[name][1], env_id)
             assert entry["batch_size"] == 64 and "latent_dim=32" in entry["policy_kwargs"], (name, env_id)
+
+
+def test_cpu_small_medium_configs_change_only_the_model_size():
+    """The ``*_medium`` entries are their base's entries with a larger world model and 5 Q heads."""
+    from sb3_tdmpc_pc2.compare import _entry, resolve_algos
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    resolved = resolve_algos(["tdmpc2", "tdmpc2_medium", "tdmpcpc2", "tdmpcpc2_medium"], CONFIG_DIR / "cpu_small")
+    for base in ("tdmpc2", "tdmpcpc2"):
+        assert resolved[f"{base}_medium"][0] == resolved[base][0] == base
+        for env_id in ("cheetah-run", "h1hand-walk", "Pendulum-v1"):
+            small, medium = _entry(resolved[base][1], env_id), _entry(resolved[f"{base}_medium"][1], env_id)
+            assert "latent_dim=64" in medium.pop("policy_kwargs") and "num_q=5" not in small.pop("policy_kwargs")
+            assert medium == small, (base, env_id)
