@@ -634,5 +634,6 @@ def test_cpu_small_medium_configs_change_only_the_model_size():
         assert resolved[f"{base}_medium"][0] == resolved[base][0] == base
         for env_id in ("cheetah-run", "h1hand-walk", "Pendulum-v1"):
             small, medium = _entry(resolved[base][1], env_id), _entry(resolved[f"{base}_medium"][1], env_id)
-            assert "latent_dim=64" in medium.pop("policy_kwargs") and "num_q=5" not in small.pop("policy_kwargs")
+            small_kwargs, medium_kwargs = small.pop("policy_kwargs"), medium.pop("policy_kwargs")
+            assert "latent_dim=64" in medium_kwargs and "num_q=5" in medium_kwargs and "num_q=5" not in small_kwargs
             assert medium == small, (base, env_id)
