@@ -1,4 +1,4 @@
-"""The cross-task aggregate (``python -m sb3_tdmpc_pc2.aggregate``) against hand-computed figures."""
+"""The cross-task aggregate (``python -m sb3_tdmpc_pc2.experiments.aggregate``) against hand-computed figures."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sb3_tdmpc_pc2 import aggregate
+from sb3_tdmpc_pc2.experiments import aggregate
 
 # Returns at step 100 per task and algorithm, seeds 0, 1, 2 (step 50 is an earlier evaluation).
 FINAL = {
@@ -118,7 +118,7 @@ def _points(report: str) -> str:
 def test_published_evaluations_round_trip_and_stand_in_for_the_runs(runs: Path) -> None:
     import shutil
 
-    from sb3_tdmpc_pc2.compare import load_runs, read_evaluations, write_evaluations
+    from sb3_tdmpc_pc2.experiments.compare import load_runs, read_evaluations, write_evaluations
 
     from_runs = _main(runs)
     for task in FINAL:

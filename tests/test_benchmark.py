@@ -1,12 +1,14 @@
-"""The canonical FLOP model against a hand count, and a smoke run of ``python -m sb3_tdmpc_pc2.benchmark``."""
+"""The canonical FLOP model against a hand count, and a smoke run of
+``python -m sb3_tdmpc_pc2.benchmarks.benchmark``."""
 
 import json
 
 import pytest
 import torch as th
 
-from sb3_tdmpc_pc2 import benchmark, world_model
-from sb3_tdmpc_pc2.flops import NetworkShapes, backward_flops, forward_flops, plan_flops, update_flops
+from sb3_tdmpc_pc2 import world_model
+from sb3_tdmpc_pc2.benchmarks import benchmark
+from sb3_tdmpc_pc2.benchmarks.flops import NetworkShapes, backward_flops, forward_flops, plan_flops, update_flops
 from sb3_tdmpc_pc2.layers import EnsembleMLP
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.world_model import ModelSize, WorldModel
@@ -164,7 +166,7 @@ def test_cpu_small_row_eager_with_its_learn_figure():
 
 
 def test_reference_agent_configuration_and_path_errors(tmp_path):
-    from sb3_tdmpc_pc2.reference_agent import find_reference_package, reference_config
+    from sb3_tdmpc_pc2.benchmarks.reference_agent import find_reference_package, reference_config
 
     settings = dict(
         latent_dim=32,

@@ -355,7 +355,7 @@ def test_figures_file_is_compact_copy_of_reference():
     robot_figures, task_figures = reference / "h1hand_figures.json", reference / "humanoidbench_tasks.json"
     if not (robot_figures.exists() and task_figures.exists()):
         pytest.skip("reference figures not beside the checkout")
-    from envs.h1hand.extract_figures import compact_all
+    from tools.extract_h1hand_figures import compact_all
 
     assert compact_all(json.loads(robot_figures.read_text()), json.loads(task_figures.read_text())) == FIG
 
@@ -365,7 +365,7 @@ def test_hulls_file_is_compact_copy_of_reference():
     if not hull_figures.exists():
         pytest.skip("reference hull figures not beside the checkout")
     from envs.h1hand.collision import HULLS_PATH
-    from envs.h1hand.extract_hulls import compact
+    from tools.extract_h1hand_hulls import compact
 
     expected = compact(json.loads(hull_figures.read_text()), FIG)
     with np.load(HULLS_PATH) as shipped:

@@ -47,7 +47,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
     steps the dm-control environment that shimmy wraps directly and flattens its observation: the
     intermediate timesteps of an action repeat only contribute their reward, and skipping shimmy's
     per-step copy of the observation dict keeps the overhead over raw dm-control small
-    (``python -m envs.benchmark_dmc``).
+    (``python -m tools.benchmark_dmc``).
 
     :param task: A DMControl ID such as ``"cartpole-swingup"`` (see :func:`envs.dmc.env_ids`).
     :param action_repeat: dm-control steps per agent step.

@@ -3,7 +3,7 @@
 Upstream collides 28 of its 90 robot collision geoms as meshes: the pelvis, torso, hip roll / pitch, knee, ankle,
 shoulder pitch / roll / yaw and elbow links and the ten distal finger and thumb links. MuJoCo collides a mesh
 geom through the convex hull of its vertices, so each of them is built here as a mesh of its hull's vertices
-(``collision_hulls.npz``, written by :mod:`envs.h1hand.extract_hulls` from HumanoidBench's published hull
+(``collision_hulls.npz``, written by :mod:`tools.extract_h1hand_hulls` from HumanoidBench's published hull
 figures), placed by the geom pose the figures give in the same compiled frame. MuJoCo recentres the new mesh on
 its own centroid and moves the geom frame to match, so the hull sits where upstream's does in its body, and
 collides as upstream's (``collision="hull"``, the default).

@@ -1,7 +1,7 @@
 """The H1-hand robot, built in code with :class:`mujoco.MjSpec` from HumanoidBench's figures.
 
 Every body, joint, actuator, tendon, site and sensor is taken from ``figures.json`` (see
-:mod:`envs.h1hand.extract_figures`) in the upstream order, so ``qpos`` has 76 entries and ``qvel`` 75.
+:mod:`tools.extract_h1hand_figures`) in the upstream order, so ``qpos`` has 76 entries and ``qvel`` 75.
 The collision model is upstream's: the 90 collision geoms (62 primitives and 28 meshes made of upstream's convex
 hulls, see :mod:`envs.h1hand.collision`) all have contype = conaffinity = 1, so any two of them collide unless they
 are on the same body, on a parent-child pair (MuJoCo's parent filter) or on one of the 4 excluded body pairs: 3722

@@ -28,7 +28,7 @@ What is patched, and nothing else (the loop, buffer, env wrapper and agent run a
   iterations, temperature, lr, tau, prior_coef, scale_threshold, entropy_coef, buffer_size``; then the
   reference's own ``parse_cfg`` runs (with Hydra's ``get_original_cwd`` answered by ``--out``, as it runs
   outside ``hydra.main``). ``iterations`` is lowered by the two MPPI iterations the reference adds for
-  ``action_dim >= 20``, so both codes plan with the entry's value (as :mod:`sb3_tdmpc_pc2.reference_agent`).
+  ``action_dim >= 20``, so both codes plan with the entry's value (as :mod:`sb3_tdmpc_pc2.benchmarks.reference_agent`).
 * **Evaluation.** ``eval_freq`` and ``eval_episodes`` from the command line (TD-MPC2's protocol: the
   deterministic planner), ``eval_pi`` and ``eval_value`` on, and ``eval_value``'s 100 Monte-Carlo and
   100 Q samples lowered to ``eval_episodes`` (ours: 5 episodes of pi). No videos, no checkpoints.
@@ -48,11 +48,12 @@ torchrl); the core install does not need them.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -93,7 +94,7 @@ COLUMNS = (
 
 def small_settings(conf_dir: Path, env: str, algo: str = "tdmpcpc2") -> dict[str, Any]:
     """The reference-config keys of our zoo entry for ``env`` in ``conf_dir/<algo>.yml``."""
-    from sb3_tdmpc_pc2.compare import _raw_entry
+    from sb3_tdmpc_pc2.experiments.compare import _raw_entry
 
     config = conf_dir / f"{algo}.yml"
     if not config.is_file():
@@ -110,16 +111,17 @@ def small_settings(conf_dir: Path, env: str, algo: str = "tdmpcpc2") -> dict[str
 
 
 @contextmanager
-def _no_cuda_memory():
+def _no_cuda_memory() -> Iterator[None]:
     """``torch.cuda.mem_get_info`` answers ``(0, 0)``: the reference buffer's heuristic then picks CPU."""
     import torch
 
-    original = torch.cuda.mem_get_info
-    torch.cuda.mem_get_info = lambda *args, **kwargs: (0, 0)  # type: ignore[assignment]
+    cuda: Any = torch.cuda
+    original = cuda.mem_get_info
+    cuda.mem_get_info = lambda *args, **kwargs: (0, 0)
     try:
         yield
     finally:
-        torch.cuda.mem_get_info = original  # type: ignore[assignment]
+        cuda.mem_get_info = original
 
 
 class EvaluationLogger:
@@ -183,15 +185,23 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def reference_config(reference_root: Path, env: str, seed: int, timesteps: int, actor_mode: str,
-                     settings: dict[str, Any], eval_freq: int, eval_episodes: int, out: Path) -> Any:
+def reference_config(
+    reference_root: Path,
+    env: str,
+    seed: int,
+    timesteps: int,
+    actor_mode: str,
+    settings: dict[str, Any],
+    eval_freq: int,
+    eval_episodes: int,
+    out: Path,
+) -> Any:
     """The reference's config (its ``config.yaml``, our settings set on it, its ``parse_cfg`` run)."""
     import hydra.utils
     from omegaconf import OmegaConf
 
-    from tdmpc_square.common.parser import parse_cfg
-
-    cfg = OmegaConf.load(reference_root / "tdmpc_square" / "config.yaml")
+    parse_cfg = importlib.import_module("tdmpc_square.common.parser").parse_cfg
+    cfg: Any = OmegaConf.load(reference_root / "tdmpc_square" / "config.yaml")
     cfg.pop("defaults", None)
     overrides = dict(settings)
     overrides.update(
@@ -212,22 +222,32 @@ def reference_config(reference_root: Path, env: str, seed: int, timesteps: int, 
     )
     for key, value in overrides.items():
         cfg[key] = value
-    original_cwd = hydra.utils.get_original_cwd
-    hydra.utils.get_original_cwd = lambda: str(out)
+    utils: Any = hydra.utils
+    original_cwd = utils.get_original_cwd
+    utils.get_original_cwd = lambda: str(out)
     try:
         return parse_cfg(cfg)
     finally:
-        hydra.utils.get_original_cwd = original_cwd
+        utils.get_original_cwd = original_cwd
 
 
-def run(reference_path: Path, env: str, seed: int, timesteps: int, actor_mode: str, out: Path,
-        conf_dir: Path = Path("zoo_configs/cpu_small"), eval_freq: int = 5000, eval_episodes: int = 5,
-        threads: int | None = 1) -> Path:
+def run(
+    reference_path: Path,
+    env: str,
+    seed: int,
+    timesteps: int,
+    actor_mode: str,
+    out: Path,
+    conf_dir: Path = Path("zoo_configs/cpu_small"),
+    eval_freq: int = 5000,
+    eval_episodes: int = 5,
+    threads: int | None = 1,
+) -> Path:
     """Train the reference on ``env`` and write ``out/evaluations.csv``; returns its path.
 
     :raises ValueError: for an unknown ``actor_mode``, a missing checkout or zoo entry
     """
-    from sb3_tdmpc_pc2.reference_agent import find_reference_package
+    from sb3_tdmpc_pc2.benchmarks.reference_agent import find_reference_package
 
     if actor_mode not in ALGO_LABELS:
         raise ValueError(f"--actor-mode {actor_mode!r}: choose one of {sorted(ALGO_LABELS)}.")
@@ -243,53 +263,58 @@ def run(reference_path: Path, env: str, seed: int, timesteps: int, actor_mode: s
 
     if threads:
         torch.set_num_threads(threads)
-    import tdmpc_square.envs as reference_envs
-    from tdmpc_square.common import buffer as reference_buffer
-    from tdmpc_square.common.buffer import Buffer
-    from tdmpc_square.envs import dmcontrol
-    from tdmpc_square.common.seed import set_seed
-    from tdmpc_square.envs import make_env
-    from tdmpc_square.tdmpc_square import TDMPC2
-    from tdmpc_square.trainer.online_trainer import OnlineTrainer
-
-    import gymnasium
-
-    if not hasattr(gymnasium.logger, "set_level"):
-        gymnasium.logger.set_level = lambda level: setattr(gymnasium.logger, "min_level", level)
-    if not issubclass(dmcontrol.TimeStepToGymWrapper, gymnasium.Env):
-        dmcontrol.TimeStepToGymWrapper = type(
-            "TimeStepToGymWrapper", (dmcontrol.TimeStepToGymWrapper, gymnasium.Env), {}
-        )
-    if not hasattr(reference_buffer, "_torchrl_replay_buffer"):
-        reference_buffer._torchrl_replay_buffer = reference_buffer.ReplayBuffer  # type: ignore[attr-defined]
-        reference_buffer.ReplayBuffer = _unpinned_replay_buffer  # type: ignore[assignment]
-    if "__getattr__" not in vars(reference_envs.TensorWrapper):
-        reference_envs.TensorWrapper = type(
-            "TensorWrapper", (reference_envs.TensorWrapper,), {"__getattr__": _forward_to_env}
-        )
+    reference = _import_patched_reference()
+    set_seed, make_env = reference["seed"].set_seed, reference["envs"].make_env
     out.mkdir(parents=True, exist_ok=True)
     cfg = reference_config(root, env, seed, timesteps, actor_mode, settings, eval_freq, eval_episodes, out)
     set_seed(cfg.seed)
     environment = make_env(cfg)  # sets obs_shape, action_dim, episode_length, seed_steps on cfg
     cfg.iterations -= 2 * int(cfg.action_dim >= 20)  # the agent adds them back
-    agent = TDMPC2(cfg)
-    buffer = Buffer(cfg)
+    agent = reference["agent"].TDMPC2(cfg)
+    buffer = reference["buffer"].Buffer(cfg)
     buffer._device = torch.device("cpu")
     logger = EvaluationLogger(out, ALGO_LABELS[actor_mode], seed)
-    trainer = OnlineTrainer(cfg=cfg, env=environment, agent=agent, buffer=buffer, logger=logger)
+    trainer = reference["trainer"].OnlineTrainer(cfg=cfg, env=environment, agent=agent, buffer=buffer, logger=logger)
     eval_value = trainer.eval_value
-    trainer.eval_value = lambda: eval_value(n_samples=eval_episodes)  # type: ignore[method-assign]
+    trainer.eval_value = lambda: eval_value(n_samples=eval_episodes)
     (out / "config.json").write_text(json.dumps(_plain(cfg), indent=1, default=str))
     with _no_cuda_memory():
         trainer.train()
     return out / "evaluations.csv"
 
 
-def _unpinned_replay_buffer(*args: Any, **kwargs: Any) -> Any:
-    from tdmpc_square.common import buffer as reference_buffer
+def _import_patched_reference() -> dict[str, Any]:
+    """The reference's modules (its checkout on ``sys.path``), with the patches of the module docstring."""
+    import gymnasium
 
+    names = {
+        "envs": "tdmpc_square.envs",
+        "dmcontrol": "tdmpc_square.envs.dmcontrol",
+        "buffer": "tdmpc_square.common.buffer",
+        "seed": "tdmpc_square.common.seed",
+        "agent": "tdmpc_square.tdmpc_square",
+        "trainer": "tdmpc_square.trainer.online_trainer",
+    }
+    modules: dict[str, Any] = {key: importlib.import_module(name) for key, name in names.items()}
+    logger: Any = gymnasium.logger
+    if not hasattr(logger, "set_level"):
+        logger.set_level = lambda level: setattr(logger, "min_level", level)
+    dmcontrol, envs, buffer = modules["dmcontrol"], modules["envs"], modules["buffer"]
+    if not issubclass(dmcontrol.TimeStepToGymWrapper, gymnasium.Env):
+        dmcontrol.TimeStepToGymWrapper = type(
+            "TimeStepToGymWrapper", (dmcontrol.TimeStepToGymWrapper, gymnasium.Env), {}
+        )
+    if "__getattr__" not in vars(envs.TensorWrapper):
+        envs.TensorWrapper = type("TensorWrapper", (envs.TensorWrapper,), {"__getattr__": _forward_to_env})
+    if not hasattr(buffer, "_torchrl_replay_buffer"):
+        buffer._torchrl_replay_buffer = buffer.ReplayBuffer
+        buffer.ReplayBuffer = _unpinned_replay_buffer
+    return modules
+
+
+def _unpinned_replay_buffer(*args: Any, **kwargs: Any) -> Any:
     kwargs["pin_memory"] = False
-    return reference_buffer._torchrl_replay_buffer(*args, **kwargs)
+    return importlib.import_module("tdmpc_square.common.buffer")._torchrl_replay_buffer(*args, **kwargs)
 
 
 def _forward_to_env(wrapper: Any, name: str) -> Any:
@@ -314,10 +339,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--env", default="quadruped-walk", help="a DMControl task (default quadruped-walk)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent steps (default 50000)")
-    parser.add_argument("--actor-mode", choices=sorted(ALGO_LABELS), default="residual",
-                        help="residual: TD-M(PC)^2; sac: TD-MPC2")
-    parser.add_argument("--conf-dir", type=Path, default=Path("zoo_configs/cpu_small"),
-                        help="the zoo configs whose tdmpcpc2 entry sets the sizes (default zoo_configs/cpu_small)")
+    parser.add_argument(
+        "--actor-mode", choices=sorted(ALGO_LABELS), default="residual", help="residual: TD-M(PC)^2; sac: TD-MPC2"
+    )
+    parser.add_argument(
+        "--conf-dir",
+        type=Path,
+        default=Path("zoo_configs/cpu_small"),
+        help="the zoo configs whose tdmpcpc2 entry sets the sizes (default zoo_configs/cpu_small)",
+    )
     parser.add_argument("--eval-freq", type=int, default=5000)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
@@ -327,8 +357,18 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
-    path = run(args.reference_path, args.env, args.seed, args.timesteps, args.actor_mode, args.out,
-               args.conf_dir, args.eval_freq, args.eval_episodes, args.threads)
+    path = run(
+        args.reference_path,
+        args.env,
+        args.seed,
+        args.timesteps,
+        args.actor_mode,
+        args.out,
+        args.conf_dir,
+        args.eval_freq,
+        args.eval_episodes,
+        args.threads,
+    )
     print(f"wrote {path}")
 
 

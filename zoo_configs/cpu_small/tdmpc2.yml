@@ -1,5 +1,5 @@
 # tdmpc2 on a 2-core CPU: the DeepMind Control evidence run of RESULTS.md
-# (`python -m sb3_tdmpc_pc2.compare ... --conf-dir zoo_configs/cpu_small`).
+# (`python -m sb3_tdmpc_pc2.experiments.compare ... --conf-dir zoo_configs/cpu_small`).
 # What differs from the paper's settings is only what makes 100k steps fit in ~30 min on one CPU core:
 # a small world model (latent 32, hidden 64, 2 Q heads; the paper: 5M parameters, latent 512, hidden 512,
 # 5 Q heads), batch 64 (the paper: 256) and a small MPPI population (64 samples, 8 elites, 4 pi

@@ -2,7 +2,7 @@
 # hidden 128, encoder 128 and 5 Q heads, the paper's count (cpu_small: 32 / 64 / 64 / 2; the paper's 5M model:
 # 512 / 512 / 256 / 5). Batch and MPPI population stay at cpu_small's. RESULTS.md's cheetah-run test of whether
 # capacity is what the small model lacks there:
-# `python -m sb3_tdmpc_pc2.compare --algos tdmpc2_medium ... --conf-dir zoo_configs/cpu_small`.
+# `python -m sb3_tdmpc_pc2.experiments.compare --algos tdmpc2_medium ... --conf-dir zoo_configs/cpu_small`.
 algo: tdmpc2
 base: tdmpc2.yml
 hyperparams:

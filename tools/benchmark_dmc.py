@@ -1,6 +1,6 @@
 """Benchmark: steps/s of the wrapped DMControl env against raw dm-control stepping.
 
-``python -m envs.benchmark_dmc [--tasks cartpole-swingup dog-run] [--steps 2000] [--repeats 5]``
+``python -m tools.benchmark_dmc [--tasks cartpole-swingup dog-run] [--steps 2000] [--repeats 5]``
 
 The raw loop steps ``dm_control.suite``'s task ``action_repeat`` times per action; the wrapped loop
 steps ``gym.make(env_id)`` (Gymnasium's wrappers, action rescaling and observation flattening

@@ -5,7 +5,7 @@ counted in the time). Two rates per task, each the median over ``--repeats`` tim
 this process's CPU time (what one core delivers, robust to other load on a shared machine) and per
 second of wall-clock time (lower when other processes share the core)::
 
-    python -m envs.h1hand.benchmark --steps 2000 --repeats 5
+    python -m tools.benchmark_h1hand --steps 2000 --repeats 5
 
 With ``--upstream-path DIR`` (a folder holding HumanoidBench's ``humanoid_bench`` package), upstream's
 ``h1hand-<task>-v0`` is timed the same way in the same run, interleaved with ours, and the table gains its

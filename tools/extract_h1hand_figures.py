@@ -7,7 +7,7 @@ carried over (names, tree, inertias, joint and actuator parameters, contact para
 the mesh collision hulls, scene dimensions); the collision primitives are fitted by our own code in
 :mod:`envs.h1hand.collision`. Run once::
 
-    python -m envs.h1hand.extract_figures ../shared/reference/h1hand_figures.json \\
+    python -m tools.extract_h1hand_figures ../shared/reference/h1hand_figures.json \\
         ../shared/reference/humanoidbench_tasks.json
 """
 
@@ -19,7 +19,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-OUT = Path(__file__).with_name("figures.json")
+OUT = Path(__file__).resolve().parents[1] / "envs" / "h1hand" / "figures.json"
 
 _KEEP = {
     "bodies": ("name", "parent", "pos", "quat", "mass", "inertia_pos", "inertia_quat", "diag_inertia"),

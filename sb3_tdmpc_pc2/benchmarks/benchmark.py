@@ -1,9 +1,9 @@
-"""Speed and memory benchmark of TD-M(PC)^2: ``python -m sb3_tdmpc_pc2.benchmark``.
+"""Speed and memory benchmark of TD-M(PC)^2: ``python -m sb3_tdmpc_pc2.benchmarks.benchmark``.
 
 For each model size and (obs_dim, action_dim) it times MPPI planning (``TDMPCPolicy.act``, per call
 and per action, for each ``n_envs``) and one update (``TDMPCPC2._update``: world-model step, policy
 step, target update) and sets each against its *compute limit*: the canonical matmul FLOPs of
-:mod:`sb3_tdmpc_pc2.flops` divided by the machine's dense fp32 matmul throughput. The throughput is
+:mod:`sb3_tdmpc_pc2.benchmarks.flops` divided by the machine's dense fp32 matmul throughput. The throughput is
 probed between the timed runs of every measurement (the same threads and device), so load from
 other processes slows both alike and partly cancels in the ratio ``measured / limit``. It also
 reports ``learn`` env steps/s on ``cartpole-swingup`` (5 obs, 1 action) after the seed phase, peak
@@ -40,12 +40,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_tdmpc_pc2.algorithm import TDMPCPC2
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
+from sb3_tdmpc_pc2.benchmarks.flops import Matmul, NetworkShapes, plan_flops, plan_matmuls, update_flops, update_matmuls
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer
-from sb3_tdmpc_pc2.flops import Matmul, NetworkShapes, plan_flops, plan_matmuls, update_flops, update_matmuls
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
 
 MARK_START, MARK_END = "<!-- benchmark:start -->", "<!-- benchmark:end -->"
-SECTION_TITLE = "## Planner and update (python -m sb3_tdmpc_pc2.benchmark)"
+SECTION_TITLE = "## Planner and update (python -m sb3_tdmpc_pc2.benchmarks.benchmark)"
 #: (rows, in, out) of the matmuls that probe throughput: the planner's and the update's typical shapes
 PROBE_SHAPES = ((512, 512, 512), (768, 573, 512), (4096, 512, 512))
 LEARN_ENV = "cartpole-swingup"
@@ -119,7 +119,7 @@ class MatmulProbe:
 
 
 class LayerShapeProbe:
-    """The time of the canonical products themselves: each :class:`~sb3_tdmpc_pc2.flops.Matmul` of a
+    """The time of the canonical products themselves: each :class:`~sb3_tdmpc_pc2.benchmarks.flops.Matmul` of a
     plan or an update run alone, on random operands of its own shape, ``count`` times.
 
     The square probe overstates what the small layers can reach (a (512, 133) @ (133, 384) product runs
@@ -335,7 +335,7 @@ def cpu_small_keywords() -> dict[str, Any]:
 
 def cpu_small_settings(model: TDMPCPC2) -> dict[str, Any]:
     """The sizes of ``model`` in the reference agent's terms
-    (:func:`~sb3_tdmpc_pc2.reference_agent.reference_config`)."""
+    (:func:`~sb3_tdmpc_pc2.benchmarks.reference_agent.reference_config`)."""
     size, config = model.policy.size, model.planner_config
     return dict(
         latent_dim=size.latent_dim,
@@ -401,7 +401,7 @@ def bench_cpu_small(
             out[f"update_ms{suffix}"] = 1e3 * time_steady(update, device, repeats, warmup)
             settings = cpu_small_settings(model)
         if reference_path is not None:
-            from sb3_tdmpc_pc2.reference_agent import ReferenceAgent
+            from sb3_tdmpc_pc2.benchmarks.reference_agent import ReferenceAgent
 
             reference = ReferenceAgent(pathlib.Path(reference_path), obs_dim, action_dim, settings)
             out["reference_plan_ms"] = 1e3 * time_steady(reference.plan, device, repeats, warmup)
@@ -542,7 +542,7 @@ def compile_seconds(
     command = [
         sys.executable,
         "-m",
-        "sb3_tdmpc_pc2.benchmark",
+        "sb3_tdmpc_pc2.benchmarks.benchmark",
         "--compile-time-child",
         f"{model_size}:{obs_dim}x{action_dim}",
         "--threads",
@@ -576,7 +576,7 @@ def learn_peak_rss_mb(
     command = [
         sys.executable,
         "-m",
-        "sb3_tdmpc_pc2.benchmark",
+        "sb3_tdmpc_pc2.benchmarks.benchmark",
         "--memory-child",
         f"{model_size}:{obs_dim}x{action_dim}:{buffer_steps}",
         "--threads",
@@ -643,7 +643,9 @@ def _dims(text: str) -> tuple[int, int]:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m sb3_tdmpc_pc2.benchmark", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_tdmpc_pc2.benchmarks.benchmark", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     parser.add_argument(
         "--sizes",
@@ -1040,7 +1042,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(json.dumps(child))
         return child
     results = run(args)
-    command = "python -m sb3_tdmpc_pc2.benchmark " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m sb3_tdmpc_pc2.benchmarks.benchmark " + shlex.join(sys.argv[1:] if argv is None else argv)
     results["command"] = command.strip()
     if args.markdown:
         write_markdown(args.markdown, results, results["command"])

@@ -1,6 +1,6 @@
 """Render one PNG per H1-hand task of the robot standing in its scene (tracking camera)::
 
-MUJOCO_GL=egl python -m envs.h1hand.render_scenes --out renders/
+MUJOCO_GL=egl python -m tools.render_h1hand_scenes --out renders/
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Aggregate ``compare`` runs over several tasks with rliable: IQM and mean of normalised returns with 95 %
 stratified-bootstrap CIs, the probability that one algorithm improves on another, and the published curve.
 
-``python -m sb3_tdmpc_pc2.aggregate --tasks walker-walk cheetah-run finger-spin --algos tdmpcpc2 tdmpc2
+``python -m sb3_tdmpc_pc2.experiments.aggregate --tasks walker-walk cheetah-run finger-spin --algos tdmpcpc2 tdmpc2
 --step 100000 --reference results/reference --out results/dmc``
 
 Each task's runs are read from ``RUNS_DIR/TASK`` (``compare``'s default ``--out``): its ``runs/`` folders,
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tdmpc_pc2.compare import bootstrap, load_reference, load_runs, read_evaluations
+from sb3_tdmpc_pc2.experiments.compare import bootstrap, load_reference, load_runs, read_evaluations
 
 
 @dataclass
@@ -364,7 +364,7 @@ def _iqm(values: np.ndarray) -> float:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.aggregate",
+        prog="python -m sb3_tdmpc_pc2.experiments.aggregate",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -1,6 +1,6 @@
 """The public reference agent (TD-M(PC)^2's ``tdmpc_square``) timed beside this project, for the benchmark.
 
-The reference code is never part of this project: ``python -m sb3_tdmpc_pc2.benchmark --reference-path DIR``
+The reference code is never part of this project: ``python -m sb3_tdmpc_pc2.benchmarks.benchmark --reference-path DIR``
 loads it from a folder you provide (a checkout of ``DarthUtopian/tdmpc_square_public``, or any folder
 holding its ``tdmpc_square`` package), builds its agent at the same configuration as ours, and times its
 ``act`` (encode + MPPI plan) and ``update`` (one world-model and one policy step, the target update) on

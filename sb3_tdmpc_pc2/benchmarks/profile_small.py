@@ -1,4 +1,4 @@
-"""Where a small model's step goes: ``python -m sb3_tdmpc_pc2.profile_small [--env ENV] [--steps N]``.
+"""Where a small model's step goes: ``python -m sb3_tdmpc_pc2.benchmarks.profile_small [--env ENV] [--steps N]``.
 
 Profiles the cpu_small configuration (``zoo_configs/cpu_small``) compiled, at one torch thread:
 
@@ -27,7 +27,7 @@ from typing import Any
 import torch as th
 
 from sb3_tdmpc_pc2.algorithm import TDMPCPC2
-from sb3_tdmpc_pc2.benchmark import _build, _fill, cpu_small_keywords
+from sb3_tdmpc_pc2.benchmarks.benchmark import _build, _fill, cpu_small_keywords
 
 
 def _category(name: str) -> str:
@@ -103,7 +103,9 @@ def learn_breakdown(env: str, steps: int) -> dict[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(prog="python -m sb3_tdmpc_pc2.profile_small", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_tdmpc_pc2.benchmarks.profile_small", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--env", default="cartpole-swingup", help="env of the learn profile")
     parser.add_argument("--dims", default="5x1", help="OBSxACT of the plan and update profiles")
     parser.add_argument("--steps", type=int, default=1000, help="profiled learn steps")

@@ -10,7 +10,7 @@ MuJoCo stores them, so exactly the figures' values), one array per distinct mesh
 share one), and each geom's body, mesh and pose. The contact parameters are checked against the body and hand
 groups of ``figures.json``, which the builder uses. Run once::
 
-    python -m envs.h1hand.extract_hulls ../shared/reference/h1hand_collision_hulls.json
+    python -m tools.extract_h1hand_hulls ../shared/reference/h1hand_collision_hulls.json
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-OUT = Path(__file__).with_name("collision_hulls.npz")
-FIGURES = Path(__file__).with_name("figures.json")
+OUT = Path(__file__).resolve().parents[1] / "envs" / "h1hand" / "collision_hulls.npz"
+FIGURES = OUT.with_name("figures.json")
 _CONTACT_FIELDS = ("friction", "condim", "solref", "solimp")
 
 

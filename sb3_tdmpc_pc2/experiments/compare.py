@@ -1,6 +1,7 @@
 """Side-by-side runs over seeds as Ray tasks, aggregated with rliable.
 
-``python -m sb3_tdmpc_pc2.compare --env cartpole-swingup --algos tdmpcpc2 tdmpc2 sac ppo --seeds 3 --timesteps 100000``
+``python -m sb3_tdmpc_pc2.experiments.compare --env cartpole-swingup --algos tdmpcpc2 tdmpc2 sac ppo --seeds 3
+--timesteps 100000``
 
 Every (algo, seed) is a Ray task that runs one isolated process (its own seed, folder and
 checkpoints, hyperparameters from the rl-zoo3 configs). A process that dies (or a Ray worker that
@@ -65,7 +66,7 @@ from typing import Any, cast
 
 import numpy as np
 
-PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 TDMPC_ALGOS = ("tdmpcpc2", "tdmpc2")
 BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
 #: A run's progress, rewritten at its start and at each evaluation: attempt, start_step, started (wall-clock),
@@ -339,7 +340,7 @@ def _execute(run_dir: str) -> str:
     }
     with open(Path(run_dir) / "stdout.log", "a") as log:
         code = subprocess.run(
-            [sys.executable, "-m", "sb3_tdmpc_pc2.compare", "--worker", run_dir],
+            [sys.executable, "-m", "sb3_tdmpc_pc2.experiments.compare", "--worker", run_dir],
             stdout=log,
             stderr=subprocess.STDOUT,
             env=env,
@@ -800,7 +801,7 @@ def steps_table(
 # ---------------------------------------------------------------------------------------------- CLI
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.compare",
+        prog="python -m sb3_tdmpc_pc2.experiments.compare",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
