@@ -233,7 +233,7 @@ def test_sac_still_works_side_by_side():
 
 
 def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
-    from sb3_tdmpc_pc2 import algorithm as algorithm_module
+    from sb3_tdmpc_pc2 import update as update_module
     from sb3_tdmpc_pc2 import policy as policy_module
 
     compiled = []
@@ -242,30 +242,30 @@ def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
         compiled.append((fn.__name__, enabled))
         return fn
 
-    monkeypatch.setattr(algorithm_module, "maybe_compile", fake_compile)
+    monkeypatch.setattr(update_module, "maybe_compile", fake_compile)
     monkeypatch.setattr(policy_module, "maybe_compile", fake_compile)
     model = TDMPCPC2("Pendulum-v1", preset="cpu-demo", learning_starts=100)
     assert model.policy.compile == "auto" and not model._compiled  # eager until a long enough learn
-    model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS - 1)
+    model._setup_learn(100 + update_module.AUTO_COMPILE_MIN_STEPS - 1)
     assert not model._compiled
-    monkeypatch.setattr(algorithm_module, "cxx_compiler_available", lambda: False)
-    model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS)
+    monkeypatch.setattr(update_module, "cxx_compiler_available", lambda: False)
+    model._setup_learn(100 + update_module.AUTO_COMPILE_MIN_STEPS)
     assert not model._compiled  # no C++ compiler for Inductor: stays eager
-    monkeypatch.setattr(algorithm_module, "cxx_compiler_available", lambda: True)
+    monkeypatch.setattr(update_module, "cxx_compiler_available", lambda: True)
     compiled.clear()
-    model._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS)
+    model._setup_learn(100 + update_module.AUTO_COMPILE_MIN_STEPS)
     assert model._compiled
     # the whole update as one function, and the whole decision (encode, plan, sample)
     assert {name for name, enabled in compiled if enabled} == {"_fused_update", "planned_action"}
     # a configuration compiled into Inductor's cache before compiles for much shorter runs
     warm = TDMPCPC2("Pendulum-v1", preset="cpu-demo", learning_starts=100)
-    monkeypatch.setattr(algorithm_module, "cache_is_warm", lambda signature: True)
-    warm._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS_WARM - 1)
+    monkeypatch.setattr(update_module, "cache_is_warm", lambda signature: True)
+    warm._setup_learn(100 + update_module.AUTO_COMPILE_MIN_STEPS_WARM - 1)
     assert not warm._compiled
-    warm._setup_learn(100 + algorithm_module.AUTO_COMPILE_MIN_STEPS_WARM)
+    warm._setup_learn(100 + update_module.AUTO_COMPILE_MIN_STEPS_WARM)
     assert warm._compiled
     forced = TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile=False))
-    forced._setup_learn(10 * algorithm_module.AUTO_COMPILE_MIN_STEPS)
+    forced._setup_learn(10 * update_module.AUTO_COMPILE_MIN_STEPS)
     assert not forced._compiled
     with pytest.raises(ValueError, match="compile must be True, False or 'auto'"):
         TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile="yes"))

@@ -1,0 +1,104 @@
+"""Saving and loading :class:`~sb3_tdmpc_pc2.algorithm.TDMPCPC2` as SB3 does, with what SB3 leaves out: the
+model and the replay buffer are written atomically (a temporary file beside the target, renamed onto it), an
+env may be given by its ID, ``load`` refuses keywords it does not know, and an env whose spaces differ from
+the model's is refused with both named.
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.checks import space_mismatch
+from sb3_tdmpc_pc2.keywords import UnknownKeywordError, keyword_names
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm as _Algorithm
+else:
+    _Algorithm = object
+
+SelfSaving = TypeVar("SelfSaving", bound="SavingMixin")
+
+
+def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
+    """The file SB3 would write for ``path`` (it appends ``suffix`` when the name has none)."""
+    path = pathlib.Path(path)
+    return path if path.suffix else path.with_suffix(suffix)
+
+
+class SavingMixin(_Algorithm):
+    """``save``, ``save_replay_buffer``, ``load`` and ``set_env`` of :class:`~sb3_tdmpc_pc2.algorithm.TDMPCPC2`."""
+
+    _pretrained: bool
+
+    def _check_batch_fits(self) -> None:
+        raise NotImplementedError
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save as SB3 does, atomically: a temporary file beside the target is renamed onto it."""
+        if isinstance(path, io.BufferedIOBase):
+            return super().save(path, exclude, include)
+        write_atomically(_atomic_target(path, ".zip"), lambda file: BaseAlgorithm.save(self, file, exclude, include))
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Save the replay buffer (pickle) atomically."""
+        if isinstance(path, io.BufferedIOBase):
+            return super().save_replay_buffer(path)
+        write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
+
+    @classmethod
+    def load(  # type: ignore[override]  # device, custom_objects, ... are keywords only, checked by name
+        cls: type[SelfSaving],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | str | None = None,
+        **kwargs: Any,
+    ) -> SelfSaving:
+        """Load a model as SB3 does; ``env`` may also be an env ID (``"Pendulum-v1"``), as for the constructor.
+        Keywords other than the constructor's and SB3's ``load`` ones are refused."""
+        inits = [
+            klass.__init__ for klass in cls.__mro__ if issubclass(klass, SavingMixin) and "__init__" in vars(klass)
+        ]
+        valid = {
+            *(name for init in inits for name in keyword_names(init)),
+            "custom_objects",
+            "print_system_info",
+            "force_reset",
+        }
+        if unknown := [key for key in kwargs if key not in valid]:
+            raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
+        env = maybe_make_env(env, kwargs.get("verbose", 0)) if isinstance(env, str) else env
+        try:
+            model = super().load(path, env=env, **kwargs)
+        except ValueError as error:
+            if env is None or "spaces do not match" not in str(error):
+                raise
+            data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=kwargs.get("custom_objects"))
+            assert data is not None
+            saved = data["observation_space"], data["action_space"]
+            raise space_mismatch(f"the model saved at {path}", *saved, env) from error
+        model._pretrained = model._n_updates > 0
+        return model
+
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """Set the env to learn on, as SB3 does (or an env ID, as for the constructor); an env with other spaces
+        is refused with both spaces named."""
+        env = maybe_make_env(env, self.verbose) if isinstance(env, str) else env
+        try:
+            super().set_env(env, force_reset)
+        except ValueError as error:
+            if "spaces do not match" not in str(error):
+                raise
+            raise space_mismatch("this model", self.observation_space, self.action_space, env) from error
+        self._check_batch_fits()
