@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from sb3_tdmpc_pc2 import world_model
-from sb3_tdmpc_pc2.benchmarks import benchmark
+from sb3_tdmpc_pc2.benchmarks import benches, benchmark, children, report, synthetic
 from sb3_tdmpc_pc2.benchmarks.flops import NetworkShapes, backward_flops, forward_flops, plan_flops, update_flops
 from sb3_tdmpc_pc2.layers import EnsembleMLP
 from sb3_tdmpc_pc2.planner import PlannerConfig
@@ -98,15 +98,15 @@ def test_smoke_json_last_line(tiny_preset, capsys, tmp_path):
     assert data["buffer_bytes_per_step"]["6x2"] == 4 * (6 + 3 * 2 + 1) + 2
     assert data["buffer_1m_within_1p4gb"]["6x2"]
     text = md.read_text()
-    assert text.index(benchmark.SECTION_TITLE) < text.index("## DMControl wrapper overhead") and "kept" in text
+    assert text.index(report.SECTION_TITLE) < text.index("## DMControl wrapper overhead") and "kept" in text
     assert "--machine 'two-core VM, quiet'" in text  # the command line can be pasted back into a shell
-    benchmark.write_markdown(str(md), results, "again")  # regenerates in place, once
+    report.write_markdown(str(md), results, "again")  # regenerates in place, once
     text = md.read_text()
-    assert text.count(benchmark.MARK_START) == 1 and "again" in text and "kept" in text
+    assert text.count(report.MARK_START) == 1 and "again" in text and "kept" in text
 
 
 def test_learn_steps_per_second(tiny_preset):
-    figures = benchmark.bench_learn(1, steps=4, device=th.device("cpu"), seed_steps=10, warmup=1)
+    figures = benches.bench_learn(1, steps=4, device=th.device("cpu"), seed_steps=10, warmup=1)
     assert figures["steps_per_s"] > 0 and figures["plan_ms"] > 0 and figures["update_ms"] > 0
     # plan and update are timed inside the same steps: their share of the wall time is at most 1
     assert 0 < figures["plan_update_share"] <= 1
@@ -116,8 +116,8 @@ def test_learn_steps_per_second(tiny_preset):
 
 
 def test_h1hand_buffer_fits_the_papers_figure():
-    nbytes = benchmark.buffer_bytes_per_step(151, 61)
-    assert nbytes == 4 * (151 + 3 * 61 + 1) + 2 and nbytes * 1e6 <= benchmark.BUFFER_LIMIT_BYTES
+    nbytes = synthetic.buffer_bytes_per_step(151, 61)
+    assert nbytes == 4 * (151 + 3 * 61 + 1) + 2 and nbytes * 1e6 <= synthetic.BUFFER_LIMIT_BYTES
 
 
 def test_learn_figures_set_against_the_same_runs_plan_and_update(tiny_preset, tmp_path):
@@ -152,16 +152,16 @@ def test_learn_figures_set_against_the_same_runs_plan_and_update(tiny_preset, tm
 
 
 def test_peak_rss_of_learn_with_a_full_buffer_in_a_fresh_process():
-    memory = benchmark.learn_peak_rss_mb(1, 6, 2, 3000, threads=1)
+    memory = children.learn_peak_rss_mb(1, 6, 2, 3000, threads=1)
     assert memory["buffer_bytes_per_step"] == 4 * (6 + 3 * 2 + 1) + 2
     assert memory["peak_rss_mb"] > memory["buffer_gb"] * 1e3
 
 
 def test_cpu_small_row_eager_with_its_learn_figure():
-    row = benchmark.bench_cpu_small((5, 1), th.device("cpu"), repeats=1, warmup=0, learn_steps=3, modes=(False,))
+    row = benches.bench_cpu_small((5, 1), th.device("cpu"), repeats=1, warmup=0, learn_steps=3, modes=(False,))
     assert row["plan_ms_eager"] > 0 and row["update_ms_eager"] > 0 and "reference_plan_ms" not in row
     assert 0 < row["learn_plan_update_share"] <= 1 and row["learn_steps_per_s"] > 0
-    text = "\n".join(benchmark.cpu_small_rows({"5x1": row}))
+    text = "\n".join(report.cpu_small_rows({"5x1": row}))
     assert "| `5x1` eager |" in text and "| `cartpole-swingup` |" in text and "compiled" not in text.split("\n")[2]
 
 

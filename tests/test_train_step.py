@@ -9,7 +9,7 @@ import pytest
 import torch as th
 
 from sb3_tdmpc_pc2 import TDMPCPC2
-from sb3_tdmpc_pc2.benchmarks.benchmark import SyntheticEnv, _fill
+from sb3_tdmpc_pc2.benchmarks.synthetic import SyntheticEnv, _fill
 from sb3_tdmpc_pc2.train_step import adam_groups, adam_step, clip_grads, fused_adam_supported
 
 RECORDED = pathlib.Path(__file__).parent / "data" / "eager_figures_296cfca.json"

@@ -27,7 +27,8 @@ from typing import Any
 import torch as th
 
 from sb3_tdmpc_pc2.algorithm import TDMPCPC2
-from sb3_tdmpc_pc2.benchmarks.benchmark import _build, _fill, cpu_small_keywords
+from sb3_tdmpc_pc2.benchmarks.benches import cpu_small_keywords
+from sb3_tdmpc_pc2.benchmarks.synthetic import _build, _fill
 
 
 def _category(name: str) -> str:
@@ -87,7 +88,7 @@ def learn_breakdown(env: str, steps: int) -> dict[str, float]:
     stats = pstats.Stats(profiler)
     parts = {
         "plan (policy.act)": _cumulative(stats, "sb3_tdmpc_pc2/policy.py", "act"),
-        "update (_update, without sampling)": _cumulative(stats, "sb3_tdmpc_pc2/algorithm.py", "_update")
+        "update (_update, without sampling)": _cumulative(stats, "sb3_tdmpc_pc2/update.py", "_update")
         - _cumulative(stats, "sb3_tdmpc_pc2/buffer.py", "sample"),
         "replay sampling": _cumulative(stats, "sb3_tdmpc_pc2/buffer.py", "sample"),
         "store transition": _cumulative(stats, "sb3_tdmpc_pc2/algorithm.py", "_store_transition"),
