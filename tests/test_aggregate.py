@@ -118,7 +118,7 @@ def _points(report: str) -> str:
 def test_published_evaluations_round_trip_and_stand_in_for_the_runs(runs: Path) -> None:
     import shutil
 
-    from sb3_tdmpc_pc2.experiments.compare import load_runs, read_evaluations, write_evaluations
+    from sb3_tdmpc_pc2.experiments.evaluations import load_runs, read_evaluations, write_evaluations
 
     from_runs = _main(runs)
     for task in FINAL:

@@ -23,7 +23,8 @@ import pytest
 pytest.importorskip("ray")
 pytest.importorskip("rliable")
 
-from sb3_tdmpc_pc2.experiments.compare import interval_estimates, main  # noqa: E402
+from sb3_tdmpc_pc2.experiments.compare import main  # noqa: E402
+from sb3_tdmpc_pc2.experiments.statistics import interval_estimates  # noqa: E402
 
 #: The repository root (the folder that holds sb3_tdmpc_pc2/ and envs/).
 ROOT = Path(__file__).resolve().parents[1]
@@ -253,7 +254,7 @@ def test_ppo_variant_evaluates_on_the_grid_and_reports_the_steps_it_ran(tmp_path
 
 
 def test_algos_names_map_to_their_config_and_algorithm(tmp_path):
-    from sb3_tdmpc_pc2.experiments.compare import resolve_algos
+    from sb3_tdmpc_pc2.experiments.configs import resolve_algos
 
     (tmp_path / "tdmpcpc2_tiny.yml").write_text("algo: tdmpcpc2\n" + TINY_TDMPC)
     (tmp_path / "sac.yml").write_text(TINY_SAC)
@@ -327,7 +328,7 @@ def test_derived_variants_run_side_by_side_under_their_names(tmp_path):
 
 @pytest.mark.parametrize("folder, env_id", [("", "dog-trot"), ("cpu_small", "cartpole-swingup")])
 def test_shipped_variant_configs_derive_from_their_algorithm(folder, env_id):
-    from sb3_tdmpc_pc2.experiments.compare import _entry, resolve_algos
+    from sb3_tdmpc_pc2.experiments.configs import _entry, resolve_algos
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
     conf = CONFIG_DIR / folder if folder else CONFIG_DIR
@@ -416,7 +417,7 @@ def test_rerun_extends_a_longer_request_and_refuses_other_settings(tmp_path):
 
 
 def test_threads_per_run_share_the_cores(monkeypatch):
-    from sb3_tdmpc_pc2.experiments.compare import default_threads
+    from sb3_tdmpc_pc2.experiments.backends import default_threads
 
     monkeypatch.setattr("os.cpu_count", lambda: 16)
     assert default_threads(None, 4, cluster=False) == 4  # 16 cores, 4 runs at once
@@ -555,7 +556,7 @@ def test_compare_joins_a_two_node_cluster_started_as_the_readme_says(tmp_path):
 def test_progress_lines_follow_the_run_folders(tmp_path):
     """ProgressReporter on hand-written run folders: attempts, evaluations with the time left, resumes, the end;
     what a folder held before (a run being extended) is not reported again."""
-    from sb3_tdmpc_pc2.experiments.compare import ProgressReporter
+    from sb3_tdmpc_pc2.experiments.progress import ProgressReporter
 
     run, extended = tmp_path / "runs" / "tdmpcpc2" / "seed_0", tmp_path / "runs" / "sac" / "seed_1"
     for folder in (run, extended):
@@ -610,7 +611,7 @@ def test_progress_lines_follow_the_run_folders(tmp_path):
 def test_cpu_small_configs_cover_every_registered_env():
     """``--conf-dir zoo_configs/cpu_small`` works for every env ID the project registers, and Pendulum-v1."""
     import envs
-    from sb3_tdmpc_pc2.experiments.compare import _entry, resolve_algos
+    from sb3_tdmpc_pc2.experiments.configs import _entry, resolve_algos
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
     conf = CONFIG_DIR / "cpu_small"
@@ -626,7 +627,7 @@ def test_cpu_small_configs_cover_every_registered_env():
 
 def test_cpu_small_medium_configs_change_only_the_model_size():
     """The ``*_medium`` entries are their base's entries with a larger world model and 5 Q heads."""
-    from sb3_tdmpc_pc2.experiments.compare import _entry, resolve_algos
+    from sb3_tdmpc_pc2.experiments.configs import _entry, resolve_algos
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
     resolved = resolve_algos(["tdmpc2", "tdmpc2_medium", "tdmpcpc2", "tdmpcpc2_medium"], CONFIG_DIR / "cpu_small")

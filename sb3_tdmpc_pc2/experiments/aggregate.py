@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tdmpc_pc2.experiments.compare import bootstrap, load_reference, load_runs, read_evaluations
+from sb3_tdmpc_pc2.experiments.evaluations import load_reference, load_runs, read_evaluations
+from sb3_tdmpc_pc2.experiments.statistics import bootstrap
 
 
 @dataclass

@@ -94,7 +94,7 @@ COLUMNS = (
 
 def small_settings(conf_dir: Path, env: str, algo: str = "tdmpcpc2") -> dict[str, Any]:
     """The reference-config keys of our zoo entry for ``env`` in ``conf_dir/<algo>.yml``."""
-    from sb3_tdmpc_pc2.experiments.compare import _raw_entry
+    from sb3_tdmpc_pc2.experiments.configs import _raw_entry
 
     config = conf_dir / f"{algo}.yml"
     if not config.is_file():

@@ -1,0 +1,117 @@
+"""The evaluation tables: each run's ``evaluations.csv``, the one table of every run that ``compare`` publishes
+beside its report, and the published reference curves (``REFERENCE/NAME/ENV.csv``).
+
+:func:`load_runs` (from the run folders) and :func:`read_evaluations` (from the published table) return the same
+arrays, the input of ``compare``'s report and of ``aggregate``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_tdmpc_pc2.atomic import write_atomically
+
+#: The value-bias metrics of the TD-MPC family's evaluations, after ``timesteps, mean_reward``.
+BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
+
+
+def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
+    """Per algo: ``timesteps`` (shared by its seeds) and one ``(seeds, steps)`` array per metric."""
+    import pandas as pd
+
+    results = {}
+    for algo in algos:
+        frames = [pd.read_csv(out / "runs" / algo / f"seed_{seed}" / "evaluations.csv") for seed in seeds]
+        steps = sorted(set.intersection(*(set(frame["timesteps"]) for frame in frames)))
+        frames = [frame.drop_duplicates("timesteps", keep="last").set_index("timesteps").loc[steps] for frame in frames]
+        infos = [json.loads((out / "runs" / algo / f"seed_{seed}" / "run.json").read_text()) for seed in seeds]
+        seconds = [sum(a["seconds"] for a in info["attempts"]) for info in infos]
+        results[algo] = {
+            "timesteps": np.array(steps),
+            "seconds": np.array(seconds),
+            "steps_run": np.array([info.get("steps", steps[-1]) for info in infos]),
+            "steps_requested": np.array([info.get("timesteps_requested", steps[-1]) for info in infos]),
+        }
+        for column in frames[0].columns:  # mean_reward, and the value-bias columns of the TD-MPC family
+            results[algo][column] = np.stack([frame[column].to_numpy(dtype=float) for frame in frames])
+    return results
+
+
+#: The column of the published ``evaluations.csv`` that holds each run's wall-clock seconds (all attempts).
+RUN_SECONDS = "run_seconds"
+
+
+def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> None:
+    """Every run's evaluations in one long table, a row per algo, seed and evaluation (``results`` as
+    :func:`load_runs` loads seeds ``0 .. N-1``): see :func:`read_evaluations`."""
+    import pandas as pd
+
+    frames = []
+    for algo, data in results.items():
+        metrics = [key for key in ("mean_reward", *BIAS_COLUMNS) if key in data]
+        for seed in range(data["mean_reward"].shape[0]):
+            frame = pd.DataFrame({key: data[key][seed] for key in metrics})
+            frame.insert(0, "timesteps", data["timesteps"])
+            frame.insert(0, "seed", seed)
+            frame.insert(0, "algo", algo)
+            frame[RUN_SECONDS] = float(data["seconds"][seed])
+            frames.append(frame)
+    text = pd.concat(frames).to_csv(index=False, float_format="%.8g")
+    write_atomically(path, lambda file: file.write(text.encode()))
+
+
+def read_evaluations(path: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
+    """:func:`load_runs`'s arrays from a published ``evaluations.csv`` (:func:`write_evaluations`).
+
+    :raises ValueError: when an algorithm or seed is not in the table
+    """
+    import pandas as pd
+
+    table = pd.read_csv(path)
+    results = {}
+    for algo in algos:
+        runs = [table[(table["algo"] == algo) & (table["seed"] == seed)] for seed in seeds]
+        absent = [seed for seed, run in zip(seeds, runs, strict=True) if run.empty]
+        if absent:
+            raise ValueError(
+                f"{path} has no evaluations of {algo} seed(s) {absent}; it holds {sorted(set(table['algo']))}."
+            )
+        steps = sorted(set.intersection(*(set(run["timesteps"]) for run in runs)))
+        runs = [run.drop_duplicates("timesteps", keep="last").set_index("timesteps").loc[steps] for run in runs]
+        metrics = [key for key in ("mean_reward", *BIAS_COLUMNS) if key in table and runs[0][key].notna().all()]
+        results[algo] = {
+            "timesteps": np.array(steps),
+            "seconds": np.array([float(run[RUN_SECONDS].iloc[0]) for run in runs]),
+            "steps_run": np.array([steps[-1]] * len(runs)),
+            "steps_requested": np.array([steps[-1]] * len(runs)),
+        }
+        for key in metrics:
+            results[algo][key] = np.stack([run[key].to_numpy(dtype=float) for run in runs])
+    return results
+
+
+def load_reference(reference: Path, env: str) -> dict[str, Any]:
+    """Published curves ``reference/NAME/ENV.csv`` (columns ``step, reward, seed``) as pandas frames."""
+    import pandas as pd
+
+    return {path.parent.name: pd.read_csv(path) for path in sorted(reference.glob(f"*/{env}.csv"))}
+
+
+def check_reference(reference: Path, env: str) -> None:
+    """Refuse a ``--reference`` folder that is missing or has no ``NAME/ENV.csv`` for ``env``."""
+    if not reference.is_dir():
+        raise ValueError(
+            f"--reference {reference}: no such folder. It must hold NAME/{env}.csv files "
+            "(columns step, reward, seed), e.g. results/reference/tdmpc2/cartpole-swingup.csv."
+        )
+    if not list(reference.glob(f"*/{env}.csv")):
+        found = sorted(str(path.relative_to(reference)) for path in reference.glob("*/*.csv"))[:10]
+        raise ValueError(
+            f"--reference {reference} has no NAME/{env}.csv (found: {', '.join(found) or 'no CSV'}). "
+            "Leave --reference out for this env, or add the published curve."
+        )

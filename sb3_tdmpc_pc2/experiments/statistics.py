@@ -1,0 +1,44 @@
+"""rliable's interval estimates: IQM and mean over runs with 95 % stratified-bootstrap confidence intervals."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+#: ``{"iqm": (point, ci), "mean": (point, ci)}``, as :func:`interval_estimates` returns them
+Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+def bootstrap(
+    score_dict: dict[str, Any], aggregate: Callable[..., Any], reps: int, seed: int = 0
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """rliable's ``get_interval_estimates`` (95 % stratified-bootstrap CIs), ``seed`` passed as its
+    ``random_state``. Point estimates are exact; the CI bounds still vary in the third decimal between calls."""
+    from rliable import library
+
+    with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
+        warnings.simplefilter("ignore", FutureWarning)
+        return library.get_interval_estimates(
+            score_dict, aggregate, reps=reps, random_state=np.random.RandomState(seed)
+        )
+
+
+def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> Estimates:
+    """IQM and mean over runs of ``scores`` ``(runs, steps)`` per step, with 95 % stratified-bootstrap CIs.
+
+    :return: ``{"iqm": (point (steps,), ci (2, steps)), "mean": ...}``
+    """
+    from rliable import metrics
+
+    n_steps = scores.shape[1]
+
+    def aggregate(x: np.ndarray) -> np.ndarray:  # x: (runs, tasks=1, steps)
+        iqm = [metrics.aggregate_iqm(x[..., i]) for i in range(n_steps)]
+        return np.array(iqm + [metrics.aggregate_mean(x[..., i]) for i in range(n_steps)])
+
+    points, cis = bootstrap({"run": scores[:, None, :]}, aggregate, reps, seed)
+    point, ci = points["run"], cis["run"]
+    return {"iqm": (point[:n_steps], ci[:, :n_steps]), "mean": (point[n_steps:], ci[:, n_steps:])}
