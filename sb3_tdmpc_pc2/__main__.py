@@ -87,5 +87,10 @@ def main(argv: list[str] | None = None) -> float:
     return mean_reward  # type: ignore[return-value]  # a float: no return_episode_rewards
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The console script (``tdmpcpc2-train``): :func:`main`, its return value dropped (a script exits 0)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -233,8 +233,8 @@ def test_sac_still_works_side_by_side():
 
 
 def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
-    from sb3_tdmpc_pc2 import update as update_module
     from sb3_tdmpc_pc2 import policy as policy_module
+    from sb3_tdmpc_pc2 import update as update_module
 
     compiled = []
 

@@ -132,5 +132,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     return results
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The console script (``tdmpcpc2-profile-small``): :func:`main`, its return value dropped (a script exits 0)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -414,8 +414,13 @@ def main(argv: Sequence[str] | None = None) -> str:
     return text
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The console script (``tdmpcpc2-aggregate``): :func:`main`, a bad argument reported without a traceback."""
     try:
         main()
     except ValueError as error:
         raise SystemExit(f"aggregate: error: {error}") from None
+
+
+if __name__ == "__main__":
+    cli()

@@ -170,8 +170,13 @@ def main(argv: Sequence[str] | None = None) -> str:
     return text
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The console script (``tdmpcpc2-compare``): :func:`main`, a bad argument reported without a traceback."""
     try:
         main()
     except ValueError as error:
         raise SystemExit(f"compare: error: {error}") from None
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,17 @@
+"""Deprecated alias of :mod:`sb3_tdmpc_pc2.benchmarks.profile_small`, kept for one release: the module moved in the
+package layout of 0.2.0 (see the CHANGELOG). ``python -m sb3_tdmpc_pc2.profile_small`` still runs it."""
+
+import warnings
+
+from sb3_tdmpc_pc2.benchmarks.profile_small import *  # noqa: F403  (the old import path keeps working)
+from sb3_tdmpc_pc2.benchmarks.profile_small import cli
+
+warnings.warn(
+    "sb3_tdmpc_pc2.profile_small moved to sb3_tdmpc_pc2.benchmarks.profile_small;"
+    " the old path is removed in the next release.",
+    FutureWarning,
+    stacklevel=2,
+)
+
+if __name__ == "__main__":
+    cli()
