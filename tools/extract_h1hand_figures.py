@@ -30,6 +30,7 @@ _KEEP = {
     "sensors": ("name", "type", "object"),
     "collision_geoms": ("body", "type", "pos", "quat", "size", "aabb_half_extent"),
 }
+_EXACT = {"bodies": ("mass", "inertia_pos", "inertia_quat", "diag_inertia")}  # not rounded, see compact()
 _CONTACT_FIELDS = ("solref", "solimp", "friction", "condim")
 _IDENTITY = [1.0, 0.0, 0.0, 0.0]
 
@@ -42,11 +43,25 @@ def _round(value: Any) -> Any:
     return value
 
 
+def _exact(value: Any) -> Any:
+    if isinstance(value, float):
+        return value + 0.0  # only -0.0 becomes 0.0
+    if isinstance(value, list):
+        return [_exact(v) for v in value]
+    return value
+
+
 def compact(figures: dict[str, Any]) -> dict[str, Any]:
-    """Keep the robot figures the builder needs, in a stable field order."""
+    """Keep the robot figures the builder needs, in a stable field order.
+
+    Every number is rounded to 1e-7 except the body inertials (:data:`_EXACT`), which are carried at the full
+    precision the figures give: the hands' smallest principal inertias are ~1.6e-7 kg m^2, which 1e-7 steps
+    would move by up to 25 %.
+    """
     out: dict[str, Any] = {key: figures[key] for key in ("option", "sizes", "geom_defaults")}
     for section, fields in _KEEP.items():
-        out[section] = [{f: _round(item[f]) for f in fields} for item in figures[section]]
+        exact = _EXACT.get(section, ())
+        out[section] = [{f: (_exact if f in exact else _round)(item[f]) for f in fields} for item in figures[section]]
     out["contact_excludes"] = figures["contact_excludes"]
     out["keyframe_qpos0"] = _round(figures["keyframe_qpos0"])
     return out
