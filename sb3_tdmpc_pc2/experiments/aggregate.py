@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tdmpc_pc2.experiments.evaluations import load_reference, load_runs, read_evaluations
+from sb3_tdmpc_pc2.experiments.evaluations import load_reference, load_runs, positive_int, read_evaluations
 from sb3_tdmpc_pc2.experiments.statistics import bootstrap
 
 
@@ -371,7 +371,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--tasks", nargs="+", required=True, help="env IDs whose runs lie in RUNS_DIR/TASK")
     parser.add_argument("--algos", nargs="+", default=["tdmpcpc2", "tdmpc2"], help="the first two are compared (P)")
-    parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")
+    parser.add_argument("--seeds", type=positive_int, default=3, help="number of seeds (0 .. N-1), at least 1")
     parser.add_argument("--step", type=int, default=100_000, help="the evaluation step to aggregate")
     parser.add_argument("--scale", type=float, default=1000.0, help="returns are divided by this (DMC: 1000)")
     parser.add_argument("--runs-dir", type=Path, default=Path("compare"), help="compare's output folders")

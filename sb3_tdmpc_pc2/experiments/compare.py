@@ -53,7 +53,7 @@ from pathlib import Path
 
 from sb3_tdmpc_pc2.experiments.backends import default_threads, run_grid
 from sb3_tdmpc_pc2.experiments.configs import _entry, resolve_algos
-from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs
+from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
 from sb3_tdmpc_pc2.experiments.report import report
 from sb3_tdmpc_pc2.experiments.run import RunSpec, plan_run, prepare_run, run
 
@@ -71,7 +71,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         default=["tdmpcpc2", "tdmpc2", "sac", "ppo"],
         help="algorithms or variants: NAME reads CONF_DIR/NAME.yml, whose algo: key names a variant's algorithm",
     )
-    parser.add_argument("--seeds", type=int, default=3, help="number of seeds (0 .. N-1)")
+    parser.add_argument("--seeds", type=positive_int, default=3, help="number of seeds (0 .. N-1), at least 1")
     parser.add_argument("--timesteps", type=int, required=True, help="environment steps per run")
     parser.add_argument(
         "--eval-freq", type=int, default=None, help="steps between evaluations (default: timesteps / 10)"

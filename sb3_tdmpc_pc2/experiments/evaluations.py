@@ -7,6 +7,7 @@ arrays, the input of ``compare``'s report and of ``aggregate``.
 
 from __future__ import annotations
 
+import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,9 +22,13 @@ BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
 
 
 def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
-    """Per algo: ``timesteps`` (shared by its seeds) and one ``(seeds, steps)`` array per metric."""
+    """Per algo: ``timesteps`` (shared by its seeds) and one ``(seeds, steps)`` array per metric.
+
+    :raises ValueError: for no seeds
+    """
     import pandas as pd
 
+    _check_seeds(seeds)
     results = {}
     for algo in algos:
         frames = [pd.read_csv(out / "runs" / algo / f"seed_{seed}" / "evaluations.csv") for seed in seeds]
@@ -40,6 +45,19 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
         for column in frames[0].columns:  # mean_reward, and the value-bias columns of the TD-MPC family
             results[algo][column] = np.stack([frame[column].to_numpy(dtype=float) for frame in frames])
     return results
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer of at least 1 (``--seeds 0`` would leave nothing to run or report)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
+def _check_seeds(seeds: Sequence[int]) -> None:
+    if len(seeds) == 0:
+        raise ValueError("no seeds to load: pass at least one seed (--seeds 1 or more).")
 
 
 #: The column of the published ``evaluations.csv`` that holds each run's wall-clock seconds (all attempts).
@@ -68,10 +86,11 @@ def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> 
 def read_evaluations(path: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
     """:func:`load_runs`'s arrays from a published ``evaluations.csv`` (:func:`write_evaluations`).
 
-    :raises ValueError: when an algorithm or seed is not in the table
+    :raises ValueError: when an algorithm or seed is not in the table, or for no seeds
     """
     import pandas as pd
 
+    _check_seeds(seeds)
     table = pd.read_csv(path)
     results = {}
     for algo in algos:
