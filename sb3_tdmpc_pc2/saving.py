@@ -1,16 +1,19 @@
 """Saving and loading :class:`~sb3_tdmpc_pc2.algorithm.TDMPCPC2` as SB3 does, with what SB3 leaves out: the
-model and the replay buffer are written atomically (a temporary file beside the target, renamed onto it), an
-env may be given by its ID, ``load`` refuses keywords it does not know, and an env whose spaces differ from
-the model's is refused with both named.
+model and the replay buffer are written atomically (a temporary file beside the target, renamed onto it), the
+replay buffer with only its filled rows, an env may be given by its ID, ``load`` refuses keywords it does not know,
+and an env whose spaces differ from the model's is refused with both named.
 """
 
 from __future__ import annotations
 
+import copy
 import io
 import pathlib
+import pickle
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, TypeVar
 
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv
@@ -25,6 +28,36 @@ else:
     _Algorithm = object
 
 SelfSaving = TypeVar("SelfSaving", bound="SavingMixin")
+
+
+def dump_replay_buffer(buffer: Any, file: Any) -> None:
+    """Pickle an SB3 replay buffer (ours, SAC's, ...) with only its filled rows.
+
+    A buffer pickles its whole capacity, filled or not (SAC's default 1M-step buffer: 39 MB for Pendulum
+    after 1500 steps; ours on h1hand: 1342 MB for 200 steps). Every array whose first axis is the capacity is
+    cut to the rows written so far; :func:`restore_replay_buffer` pads them back after loading.
+    """
+    compact = copy.copy(buffer)
+    if not buffer.full:
+        cut = [
+            key
+            for key, value in vars(buffer).items()
+            if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size
+        ]
+        for key in cut:
+            setattr(compact, key, getattr(buffer, key)[: buffer.pos])
+        compact._cut_arrays = cut
+    pickle.dump(compact, file, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def restore_replay_buffer(buffer: Any) -> None:
+    """Pad the arrays that :func:`dump_replay_buffer` cut back to the buffer's capacity (in place; a buffer
+    pickled whole, or already restored, is left as it is)."""
+    for key in vars(buffer).pop("_cut_arrays", []):
+        rows = getattr(buffer, key)
+        full = np.zeros((buffer.buffer_size, *rows.shape[1:]), dtype=rows.dtype)
+        full[: len(rows)] = rows
+        setattr(buffer, key, full)
 
 
 def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
@@ -53,10 +86,19 @@ class SavingMixin(_Algorithm):
         write_atomically(_atomic_target(path, ".zip"), lambda file: BaseAlgorithm.save(self, file, exclude, include))
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """Save the replay buffer (pickle) atomically."""
+        """Save the replay buffer (pickle) atomically, with only its filled rows (:func:`dump_replay_buffer`);
+        :meth:`load_replay_buffer` restores its capacity."""
+        assert self.replay_buffer is not None, "The replay buffer is not defined"
+        buffer = self.replay_buffer
         if isinstance(path, io.BufferedIOBase):
-            return super().save_replay_buffer(path)
-        write_atomically(_atomic_target(path, ".pkl"), super().save_replay_buffer)
+            return dump_replay_buffer(buffer, path)
+        write_atomically(_atomic_target(path, ".pkl"), lambda file: dump_replay_buffer(buffer, file))
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """Load a replay buffer as SB3 does, back to its full capacity (:func:`restore_replay_buffer`)."""
+        super().load_replay_buffer(path, truncate_last_traj)
+        assert self.replay_buffer is not None  # SB3 has just set it
+        restore_replay_buffer(self.replay_buffer)
 
     @classmethod
     def load(  # type: ignore[override]  # device, custom_objects, ... are keywords only, checked by name

@@ -36,3 +36,25 @@ def test_written_files_get_the_mode_of_a_plain_open(tmp_path, tiny_kwargs, umask
     model.save_replay_buffer(tmp_path / "buffer")
     assert _mode(tmp_path / "model.zip") == expected and _mode(tmp_path / "buffer.pkl") == expected
     assert sorted(p.name for p in tmp_path.iterdir()) == ["atomic.bin", "buffer.pkl", "model.zip", "plain"]
+
+
+def test_save_replay_buffer_writes_only_the_filled_rows_and_loads_back_to_full_capacity(tmp_path, tiny_kwargs):
+    model = TDMPCPC2("Pendulum-v1", seed=0, **{**tiny_kwargs, "buffer_size": 200_000})
+    model.learn(150)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    full = model.replay_buffer.nbytes  # 200k rows of 3 + 3 x 1 + 1 floats and 2 flags: 6 MB
+    assert (tmp_path / "buffer.pkl").stat().st_size < full / 100  # 150 rows
+    with open(tmp_path / "stream.pkl", "wb") as file:  # a file object too
+        model.save_replay_buffer(file)
+    assert (tmp_path / "stream.pkl").stat().st_size < full / 100
+
+    loaded = TDMPCPC2.load(tmp_path / "model", env="Pendulum-v1")
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    buffer = loaded.replay_buffer
+    assert buffer.observations.shape == model.replay_buffer.observations.shape and buffer.size() == 150
+    for name in ("observations", "actions", "plan_mean", "plan_std", "rewards", "dones", "timeouts"):
+        assert (getattr(buffer, name) == getattr(model.replay_buffer, name)).all(), name
+    assert not hasattr(buffer, "_cut_arrays")
+    loaded.learn(50, reset_num_timesteps=False)  # the round trip goes on learning, into the restored capacity
+    assert buffer.size() == 200 and loaded.num_timesteps == 200

@@ -9,7 +9,6 @@ grid runs; :func:`run` is what the run's process executes, from its last checkpo
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import pickle
@@ -20,11 +19,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, cast
 
-import numpy as np
-
 from sb3_tdmpc_pc2.atomic import write_atomically
 from sb3_tdmpc_pc2.experiments.configs import _raw_entry, _read_yaml
 from sb3_tdmpc_pc2.experiments.evaluations import BIAS_COLUMNS
+from sb3_tdmpc_pc2.saving import dump_replay_buffer, restore_replay_buffer
 
 TDMPC_ALGOS = ("tdmpcpc2", "tdmpc2")
 #: A run's progress, rewritten at its start and at each evaluation: attempt, start_step, started (wall-clock),
@@ -56,35 +54,6 @@ class RunSpec:
 
 #: The fields that decide a run's results: a rerun into the same folder must keep them (``timesteps`` may grow).
 RESULT_SETTINGS = ("name", "algo", "env", "seed", "hyperparams", "eval_freq", "eval_episodes")
-
-
-def dump_replay_buffer(buffer: Any, file: Any) -> None:
-    """Pickle an SB3 replay buffer with only its filled rows.
-
-    A buffer pickles its whole capacity, filled or not (SAC's default 1M-step buffer: 39 MB for Pendulum
-    after 1500 steps). Every array whose first axis is the capacity is cut to the rows written so far;
-    :func:`restore_replay_buffer` pads them back after loading.
-    """
-    compact = copy.copy(buffer)
-    if not buffer.full:
-        cut = [
-            key
-            for key, value in vars(buffer).items()
-            if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size
-        ]
-        for key in cut:
-            setattr(compact, key, getattr(buffer, key)[: buffer.pos])
-        compact._cut_arrays = cut
-    pickle.dump(compact, file)
-
-
-def restore_replay_buffer(buffer: Any) -> None:
-    """Pad the arrays that :func:`dump_replay_buffer` cut back to the buffer's capacity (in place)."""
-    for key in vars(buffer).pop("_cut_arrays", []):
-        rows = getattr(buffer, key)
-        full = np.zeros((buffer.buffer_size, *rows.shape[1:]), dtype=rows.dtype)
-        full[: len(rows)] = rows
-        setattr(buffer, key, full)
 
 
 def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | None]:
