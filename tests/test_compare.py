@@ -406,9 +406,7 @@ def test_rerun_extends_a_longer_request_and_refuses_other_settings(tmp_path):
     with pytest.raises(ValueError, match=r"other settings \(eval_episodes: stored 1, now 2\).*another --out"):
         main([*args, "--timesteps", "300", "--eval-episodes", "2"])
     (conf / "sac.yml").write_text(TINY_SAC.replace("batch_size: 32", "batch_size: 64"))
-    with pytest.raises(
-        ValueError, match=r"other settings \(hyperparams: stored .*'batch_size': 32.*now .*'batch_size': 64"
-    ):
+    with pytest.raises(ValueError, match=r"other settings \(hyperparams\.batch_size: stored 32, now 64\)\. Rerun"):
         main([*args, "--timesteps", "300"])
     (conf / "sac.yml").write_text(TINY_SAC)
     with pytest.raises(ValueError, match="--timesteps 300, more than 200"):

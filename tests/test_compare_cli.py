@@ -1,5 +1,7 @@
 """compare's command line on bad or unusual input: the checks that refuse before anything runs (issue 31)."""
 
+import json
+
 import pytest
 
 pytest.importorskip("ray")
@@ -32,3 +34,32 @@ def test_loading_no_seeds_is_a_clear_error(tmp_path):
     table.write_text("algo,seed,timesteps,mean_reward,run_seconds\nsac,0,100,-1.0,1.0\n")
     with pytest.raises(ValueError, match="no seeds to load"):
         read_evaluations(table, ["sac"], [])
+
+
+def _stored_run(tmp_path, **changes):
+    """A finished run folder (spec.json, run.json) and a RunSpec for it with ``changes``."""
+    from dataclasses import asdict, replace
+
+    from sb3_tdmpc_pc2.experiments.run import RunSpec
+
+    run_dir = tmp_path / "runs" / "sac" / "seed_0"
+    run_dir.mkdir(parents=True)
+    hyperparams = {"policy": "MlpPolicy", "batch_size": 32, "learning_starts": 100, "policy_kwargs": "dict(a=1)"}
+    spec = RunSpec("sac", "sac", "Pendulum-v1", 0, 200, str(run_dir), "sac.yml", hyperparams, 20, 1, 20)
+    (run_dir / "spec.json").write_text(json.dumps(asdict(spec)))
+    (run_dir / "run.json").write_text(json.dumps({"attempts": [], "done": True, "steps": 200}))
+    return replace(spec, **changes)
+
+
+def test_the_refusal_names_only_the_settings_that_differ(tmp_path):
+    from sb3_tdmpc_pc2.experiments.run import plan_run
+
+    hyperparams = {"policy": "MlpPolicy", "batch_size": 64, "learning_starts": 100, "gamma": 0.9}
+    with pytest.raises(ValueError) as error:
+        plan_run(_stored_run(tmp_path, hyperparams=hyperparams, eval_episodes=2))
+    message = str(error.value)
+    assert (
+        "other settings (hyperparams.batch_size: stored 32, now 64; hyperparams.gamma: not set before, now 0.9; "
+        "hyperparams.policy_kwargs: stored 'dict(a=1)', now not set; eval_episodes: stored 1, now 2)"
+    ) in message
+    assert "MlpPolicy" not in message and "learning_starts" not in message  # the keys that agree are left out

@@ -253,9 +253,9 @@ def plan_run(spec: RunSpec) -> str:
     info = json.loads(info_path.read_text())
     stored = json.loads((run_dir / "spec.json").read_text()) if (run_dir / "spec.json").exists() else {}
     changed = [
-        f"{key}: stored {stored.get(key)!r}, now {getattr(spec, key)!r}"
+        difference
         for key in RESULT_SETTINGS
-        if stored.get(key) != getattr(spec, key)
+        for difference in _differences(key, stored.get(key, _UNSET), getattr(spec, key))
     ]
     if changed:
         raise ValueError(
@@ -269,6 +269,27 @@ def plan_run(spec: RunSpec) -> str:
         )
     steps = info.get("steps", 0)
     return "done" if info["done"] and steps >= spec.timesteps else "run"
+
+
+_UNSET = object()
+
+
+def _differences(key: str, stored: Any, now: Any) -> list[str]:
+    """``"KEY: stored X, now Y"`` for a setting that changed; for a dict (the config entry), one such line per key
+    of it that changed (``hyperparams.batch_size: stored 32, now 64``), the keys that agree left out."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        return [
+            line
+            for name in sorted({*stored, *now})
+            for line in _differences(f"{key}.{name}", stored.get(name, _UNSET), now.get(name, _UNSET))
+        ]
+    if stored == now:
+        return []
+    if stored is _UNSET:
+        return [f"{key}: not set before, now {now!r}"]
+    if now is _UNSET:
+        return [f"{key}: stored {stored!r}, now not set"]
+    return [f"{key}: stored {stored!r}, now {now!r}"]
 
 
 def prepare_run(spec: RunSpec) -> None:
