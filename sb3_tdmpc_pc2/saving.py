@@ -1,7 +1,8 @@
 """Saving and loading :class:`~sb3_tdmpc_pc2.algorithm.TDMPCPC2` as SB3 does, with what SB3 leaves out: the
 model and the replay buffer are written atomically (a temporary file beside the target, renamed onto it), the
 replay buffer with only its filled rows, an env may be given by its ID, ``load`` refuses keywords it does not know,
-and an env whose spaces differ from the model's is refused with both named.
+an env whose spaces differ from the model's is refused with both named, and so is a replay buffer of another
+``n_envs``.
 """
 
 from __future__ import annotations
@@ -95,10 +96,25 @@ class SavingMixin(_Algorithm):
         write_atomically(_atomic_target(path, ".pkl"), lambda file: dump_replay_buffer(buffer, file))
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
-        """Load a replay buffer as SB3 does, back to its full capacity (:func:`restore_replay_buffer`)."""
+        """Load a replay buffer as SB3 does, back to its full capacity (:func:`restore_replay_buffer`).
+
+        :raises ValueError: for a buffer saved with another ``n_envs`` than this model's (its streams are per
+            env); the model keeps its own buffer then
+        """
+        own = self.replay_buffer
         super().load_replay_buffer(path, truncate_last_traj)
-        assert self.replay_buffer is not None  # SB3 has just set it
-        restore_replay_buffer(self.replay_buffer)
+        loaded = self.replay_buffer
+        assert loaded is not None  # SB3 has just set it
+        saved = loaded.n_envs
+        if saved != self.n_envs:
+            self.replay_buffer = own
+            raise ValueError(
+                f"The replay buffer at {path} was saved with n_envs={saved}, but this model has n_envs={self.n_envs} "
+                f"(its env's): the buffer keeps one stream per env. Load it into a model with an env of {saved} envs "
+                "(`load(..., env=make_vec_env(ENV_ID, n_envs=...))` or `set_env`), or go on without it (the model's "
+                "own buffer fills as it learns)."
+            )
+        restore_replay_buffer(loaded)
 
     @classmethod
     def load(  # type: ignore[override]  # device, custom_objects, ... are keywords only, checked by name

@@ -58,3 +58,18 @@ def test_save_replay_buffer_writes_only_the_filled_rows_and_loads_back_to_full_c
     assert not hasattr(buffer, "_cut_arrays")
     loaded.learn(50, reset_num_timesteps=False)  # the round trip goes on learning, into the restored capacity
     assert buffer.size() == 200 and loaded.num_timesteps == 200
+
+
+def test_a_replay_buffer_of_another_n_envs_is_refused_at_load(tmp_path, tiny_kwargs):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    model = TDMPCPC2("Pendulum-v1", seed=0, **tiny_kwargs)
+    model.learn(110)
+    model.save_replay_buffer(tmp_path / "buffer")
+    two = TDMPCPC2(make_vec_env("Pendulum-v1", n_envs=2), seed=0, **tiny_kwargs)
+    own = two.replay_buffer
+    message = r"saved with n_envs=1, .* n_envs=2.* an env of 1 envs"
+    with pytest.raises(ValueError, match=message):
+        two.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert two.replay_buffer is own  # left as it was
+    two.learn(110)  # and it learns as before
