@@ -8,10 +8,11 @@ checkpoints, hyperparameters from the rl-zoo3 configs). A process that dies (or 
 is lost) is retried and resumes from its last checkpoint: model, replay buffer and ``VecNormalize``
 statistics, written atomically every ``--save-freq`` steps and at the end. A finished run is never
 rerun, so calling the command again only re-aggregates; called with a larger ``--timesteps``, it
-extends the finished runs from their last checkpoint. Other changed settings (the env's config
-entry, ``--eval-freq``, ``--eval-episodes``) are refused: each run stores its settings in
-``spec.json``. ``--address auto`` (or ``HOST:PORT``) joins an existing Ray cluster, whose nodes must
-share ``--out``.
+extends the finished runs from their last checkpoint (on their evaluation grid: without ``--eval-freq``,
+a run keeps the one it was made with; a new run evaluates every ``timesteps / 10``). Other changed settings
+(the env's config entry, ``--eval-freq``, ``--eval-episodes``) are refused, naming each key that differs:
+each run stores its settings in ``spec.json``. ``--address auto`` (or ``HOST:PORT``) joins an existing Ray
+cluster, whose nodes must share ``--out``.
 
 An ``--algos`` entry NAME uses ``CONF_DIR/NAME.yml``. NAME is an algorithm (``tdmpcpc2``, ``sac``, ...)
 or a variant whose config names its algorithm in a top-level ``algo:`` key; its runs are labelled and
@@ -74,7 +75,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", type=positive_int, default=3, help="number of seeds (0 .. N-1), at least 1")
     parser.add_argument("--timesteps", type=int, required=True, help="environment steps per run")
     parser.add_argument(
-        "--eval-freq", type=int, default=None, help="steps between evaluations (default: timesteps / 10)"
+        "--eval-freq",
+        type=int,
+        default=None,
+        help="steps between evaluations (default: the runs' own when extending or resuming, else timesteps / 10)",
     )
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation (planner and pi)")
     parser.add_argument("--save-freq", type=int, default=None, help="steps between checkpoints (default: eval-freq)")
@@ -107,6 +111,22 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def default_eval_freqs(run_dirs: Sequence[Path], timesteps: int) -> dict[Path, int]:
+    """The ``--eval-freq`` of each run folder when none is given: the one its ``spec.json`` stores (a run being
+    extended or resumed keeps its evaluation grid), else the one the grid's other runs store (all the same), else
+    ``timesteps / 10``. So a larger ``--timesteps`` alone extends runs made with the default (it used to change
+    the default, and the run was refused for another ``eval_freq``)."""
+    stored = {}
+    for run_dir in run_dirs:
+        try:
+            stored[run_dir] = int(json.loads((run_dir / "spec.json").read_text())["eval_freq"])
+        except (OSError, ValueError, KeyError, TypeError):  # a new run
+            continue
+    values = set(stored.values())
+    fallback = values.pop() if len(values) == 1 else max(timesteps // 10, 1)
+    return {run_dir: stored.get(run_dir, fallback) for run_dir in run_dirs}
+
+
 def main(argv: Sequence[str] | None = None) -> str:
     """Run the grid (finished runs are skipped, extended or refused) and write the report; return the Markdown.
 
@@ -123,7 +143,8 @@ def main(argv: Sequence[str] | None = None) -> str:
         check_reference(args.reference, args.env)
     algos = resolve_algos(args.algos, args.conf_dir or CONFIG_DIR)
     out = args.out or Path("compare") / args.env
-    eval_freq = args.eval_freq or max(args.timesteps // 10, 1)
+    run_dirs = {(name, seed): out / "runs" / name / f"seed_{seed}" for name in algos for seed in range(args.seeds)}
+    eval_freqs = default_eval_freqs(list(run_dirs.values()), args.timesteps)
     n_runs = len(algos) * args.seeds
     threads = args.threads or default_threads(args.num_cpus, n_runs, cluster=args.address is not None)
     fault = {}
@@ -137,12 +158,12 @@ def main(argv: Sequence[str] | None = None) -> str:
             args.env,
             seed,
             args.timesteps,
-            str((out / "runs" / name / f"seed_{seed}").resolve()),
+            str(run_dirs[name, seed].resolve()),
             str(config),
             _entry(config, args.env),
-            eval_freq,
+            args.eval_freq or eval_freqs[run_dirs[name, seed]],
             args.eval_episodes,
-            args.save_freq or eval_freq,
+            args.save_freq or args.eval_freq or eval_freqs[run_dirs[name, seed]],
             args.device,
             threads,
             fault.get((name, seed)),
@@ -151,13 +172,13 @@ def main(argv: Sequence[str] | None = None) -> str:
         for seed in range(args.seeds)
     ]
     plans = [plan_run(spec) for spec in specs]  # every folder checked before any is written
-    run_dirs = []
+    to_run = []
     for spec, plan in zip(specs, plans, strict=True):
         if plan == "run":
             prepare_run(spec)
-            run_dirs.append(spec.run_dir)
-    if run_dirs:
-        run_grid(run_dirs, args.backend, args.address, args.num_cpus, args.max_retries, threads)
+            to_run.append(spec.run_dir)
+    if to_run:
+        run_grid(to_run, args.backend, args.address, args.num_cpus, args.max_retries, threads)
     text = report(
         out,
         args.env,
