@@ -63,3 +63,45 @@ def test_the_refusal_names_only_the_settings_that_differ(tmp_path):
         "hyperparams.policy_kwargs: stored 'dict(a=1)', now not set; eval_episodes: stored 1, now 2)"
     ) in message
     assert "MlpPolicy" not in message and "learning_starts" not in message  # the keys that agree are left out
+
+
+@pytest.mark.parametrize(
+    "env_id, hint",
+    [
+        ("cartpole-swingupp", "did you mean cartpole-swingup"),
+        ("Pendulum", "did you mean Pendulum-v1"),
+        ("no-such-thing-at-all", "python -c 'import envs; print(envs.list_envs())'"),
+    ],
+)
+def test_an_unknown_env_id_is_named_with_a_suggestion(env_id, hint, tmp_path):
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    args = ["--algos", "tdmpcpc2", "--timesteps", "100", "--out", str(tmp_path / "out")]
+    with pytest.raises(ValueError, match=rf"--env {env_id}: no such environment ID") as error:
+        main(["--env", env_id, *args, "--conf-dir", str(CONFIG_DIR / "cpu_small")])
+    assert hint in str(error.value) and "has no entry" not in str(error.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_alias_reads_the_entry_of_its_env(tmp_path):
+    """``h1hand-sit-simple`` is the registry's alias of ``h1hand-sit_simple``: the config's entry for that env is used
+    (both for the settings check and for what rl-zoo3 builds), as for the shipped configs."""
+    from sb3_tdmpc_pc2.experiments.configs import _entry
+    from sb3_tdmpc_pc2.experiments.run import RunSpec, _hyperparams
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    for name in ("tdmpcpc2", "tdmpc2", "awac"):
+        for folder in (CONFIG_DIR, CONFIG_DIR / "cpu_small"):
+            config = folder / f"{name}.yml"
+            assert _entry(config, "h1hand-sit-simple") == _entry(config, "h1hand-sit_simple"), config
+    config = tmp_path / "sac.yml"  # an entry that differs from the file's default
+    config.write_text(
+        "default: &default\n  policy: MlpPolicy\n  n_timesteps: 100\n  batch_size: 256\n"
+        "h1hand-sit_simple:\n  <<: *default\n  batch_size: 32\n"
+    )
+    assert _entry(config, "h1hand-sit-simple")["batch_size"] == 32
+    spec = RunSpec("sac", "sac", "h1hand-sit-simple", 0, 100, str(tmp_path / "run"), str(config), {}, 10, 1, 10)
+    hyperparams, n_envs, normalize = _hyperparams(spec)
+    assert hyperparams["batch_size"] == 32 and n_envs == 1 and normalize is None
+    with pytest.raises(ValueError, match="has no entry for h1hand-walk: add one"):
+        _entry(config, "h1hand-walk")  # a registered env that the file lacks, not an alias of one of its entries

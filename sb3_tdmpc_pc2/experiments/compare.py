@@ -53,7 +53,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sb3_tdmpc_pc2.experiments.backends import default_threads, run_grid
-from sb3_tdmpc_pc2.experiments.configs import _entry, resolve_algos
+from sb3_tdmpc_pc2.experiments.configs import _entry, check_env, resolve_algos
 from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
 from sb3_tdmpc_pc2.experiments.report import report
 from sb3_tdmpc_pc2.experiments.run import RunSpec, plan_run, prepare_run, run
@@ -139,6 +139,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
+    check_env(args.env)
     if args.reference is not None:
         check_reference(args.reference, args.env)
     algos = resolve_algos(args.algos, args.conf_dir or CONFIG_DIR)

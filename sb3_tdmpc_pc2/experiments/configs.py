@@ -1,9 +1,12 @@
 """The rl-zoo3 configs of ``compare``'s ``--algos``: an entry NAME reads ``CONF_DIR/NAME.yml``, an algorithm's
-config or a variant's (a top-level ``algo:`` key, and possibly ``base:`` and ``hyperparams:``).
+config or a variant's (a top-level ``algo:`` key, and possibly ``base:`` and ``hyperparams:``); and the ``--env``
+check (a registered ID, or a suggestion) and the entry of an env's alias.
 """
 
 from __future__ import annotations
 
+import difflib
+import importlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -58,9 +61,61 @@ def _raw_entry(config: Path, env: str) -> dict[str, Any]:
         entry = dict(_raw_entry(base, env))
         entry.update(data.get("hyperparams") or {})
         return entry
-    if env not in data:
+    if env in data:
+        return data[env]
+    same = same_env_key(env, data)
+    if same is None:
         raise ValueError(f"{config} has no entry for {env}: add one (e.g. `{env}: {{<<: *default}}`).")
-    return data[env]
+    return data[same]
+
+
+def check_env(env: str) -> None:
+    """Refuse an ``--env`` that is not a registered Gymnasium ID, naming the closest registered ones.
+
+    ``MODULE:ID`` imports MODULE first, as ``gym.make`` does.
+
+    :raises ValueError: for an unknown ID (or a module that cannot be imported)
+    """
+    import gymnasium as gym
+
+    import envs  # noqa: F401 - registers the project's IDs
+
+    module, _, name = env.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise ValueError(f"--env {env}: cannot import {module}: {error}") from None
+    try:
+        gym.spec(name)
+    except gym.error.Error:
+        close = difflib.get_close_matches(name, list(gym.registry), n=3)
+        hint = f"; did you mean {' or '.join(close)}?" if close else "."
+        raise ValueError(
+            f"--env {env}: no such environment ID{hint} `python -c 'import envs; print(envs.list_envs())'` lists "
+            "the project's IDs (DeepMind Control and H1-hand); Gymnasium's own IDs work too."
+        ) from None
+
+
+def same_env_key(env: str, data: dict[str, Any]) -> str | None:
+    """The key of ``data`` that is ``env`` under another registered name (an alias: the same entry point, keyword
+    arguments and episode length in Gymnasium's registry, e.g. ``h1hand-sit-simple`` and ``h1hand-sit_simple``);
+    ``None`` when there is none, or ``env`` is not registered."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401 - registers the project's IDs
+
+    def identity(spec: Any) -> tuple[Any, ...]:
+        return (spec.entry_point, json.dumps(spec.kwargs, sort_keys=True, default=repr), spec.max_episode_steps)
+
+    try:
+        wanted = identity(gym.spec(env.rpartition(":")[2]))
+    except gym.error.Error:
+        return None
+    same = [
+        key for key in data if isinstance(key, str) and key in gym.registry and identity(gym.registry[key]) == wanted
+    ]
+    return same[0] if same else None
 
 
 def _entry(config: Path, env: str) -> dict[str, Any]:

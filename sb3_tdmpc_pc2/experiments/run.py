@@ -63,7 +63,8 @@ def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | N
 
     zoo_dir = Path(spec.run_dir) / "zoo"
     config = Path(spec.config)
-    if _read_yaml(config).get("base") is not None:  # a derived variant: its entry, written out for rl-zoo3
+    data = _read_yaml(config)
+    if data.get("base") is not None or spec.env not in data:  # a derived variant's entry, or an alias's: for rl-zoo3
         zoo_dir.mkdir(parents=True, exist_ok=True)
         config = zoo_dir / "config.yml"
         config.write_text(yaml.dump({spec.env: _raw_entry(Path(spec.config), spec.env)}))
