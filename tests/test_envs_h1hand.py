@@ -69,6 +69,68 @@ def test_actuators_match_figures(run_env):
         assert m.actuator_trnid[i, 0] == target
 
 
+# The hands' smallest principal inertias (kg m^2), at the full precision of the reference figures: the
+# figures once rounded them to 1e-6 (to 0, 3e-7, 5e-7 ...) and the builder floored them to a 1 cm sphere.
+FINGER_INERTIAS = {
+    "thbase": [1.6e-07, 1.6e-07, 1.6e-07],
+    "ffknuckle": [3.2e-07, 2.6e-07, 2.6e-07],
+    "ffmiddle": [2.7e-06, 2.6e-06, 8.7e-07],
+    "ffdistal": [1.28092e-06, 1.12092e-06, 5.3e-07],
+    "thhub": [1e-06, 1e-06, 3e-07],
+}
+# Upstream's 48 finger joints (lh_*, rh_* in qpos order) after one zero-action step from reset(seed=3) on
+# h1hand-run (HumanoidBench 791405f on MuJoCo 4.0.1; on its pinned 3.1.6 the same within 1e-10). The floored
+# inertias put ours 8.9e-5 rad away; the full-precision ones 5e-11.
+UPSTREAM_ZERO_STEP_FINGERS_SEED3 = [
+    -0.0880156354, -0.0174414716, -0.0041765752, 0.1686834869, 0.2214710744, 0.2137287558, -0.0028202504,
+    0.1713369946, 0.2089263237, 0.226639564, 0.0119023672, 0.1722048249, 0.2199211101, 0.2190019764, 0.0991579996,
+    0.0035186672, 0.1570213298, 0.2174960778, 0.2236133952, 0.0039368502, 0.1572314041, -0.0103088285,
+    -0.0030135168, 0.1900975061, -0.082559854, -0.0271255325, -2.5532e-06, 0.1648701849, 0.2164717553,
+    0.2205986654, -0.0045934792, 0.167803482, 0.2098966208, 0.2277976239, 0.0094003001, 0.1769089785,
+    0.2250504103, 0.216558347, 0.1004540169, -0.0046862935, 0.1675858875, 0.2141354063, 0.2233460142,
+    0.0095393136, 0.1560984515, -0.0042598893, -0.0125467524, 0.1827391029,
+]  # fmt: skip
+
+
+def test_body_inertials_are_the_figures_unfloored(run_env):
+    """Every body's mass, centre of mass, inertia frame and principal inertias compile as the figures give
+    them, bit for bit: no floor, no rounding; the finger links' at the reference's full precision."""
+    m = run_env.model
+    for b in FIG["bodies"]:
+        body = m.body(b["name"])
+        np.testing.assert_array_equal(body.mass, [b["mass"]], err_msg=b["name"])
+        np.testing.assert_array_equal(body.ipos, b["inertia_pos"], err_msg=b["name"])
+        np.testing.assert_array_equal(body.iquat, b["inertia_quat"], err_msg=b["name"])
+        np.testing.assert_array_equal(body.inertia, b["diag_inertia"], err_msg=b["name"])
+    for side in ("lh", "rh"):
+        for link, inertia in FINGER_INERTIAS.items():
+            np.testing.assert_array_equal(m.body(f"{side}_{link}").inertia, inertia, err_msg=f"{side}_{link}")
+    assert m.body_inertia[1:].min() == pytest.approx(1.6e-7)  # the thumb bases'; nothing floored above it
+
+
+def test_body_inertials_are_the_reference_at_full_precision():
+    reference = REPO.parent / "shared" / "reference" / "h1hand_figures.json"
+    if not reference.exists():
+        pytest.skip("reference figures not beside the checkout")
+    bodies = json.loads(reference.read_text())["bodies"]
+    assert [b["name"] for b in bodies] == [b["name"] for b in FIG["bodies"]]
+    for ours, theirs in zip(FIG["bodies"], bodies, strict=True):
+        for field in ("mass", "inertia_pos", "inertia_quat", "diag_inertia"):
+            assert ours[field] == theirs[field], (ours["name"], field)
+
+
+def test_zero_action_step_moves_the_fingers_as_upstream(run_env):
+    m = run_env.model
+    fingers = [
+        m.joint(j["name"]).qposadr[0]
+        for j in sorted(FIG["joints"], key=lambda j: j["qpos_index"])
+        if j["name"].startswith(("lh_", "rh_"))
+    ]
+    run_env.reset(seed=3)
+    run_env.step(np.zeros(61, np.float32))
+    np.testing.assert_allclose(run_env.data.qpos[fingers], UPSTREAM_ZERO_STEP_FINGERS_SEED3, rtol=0, atol=1e-6)
+
+
 def test_spaces_and_action_mapping(run_env):
     obs, _ = run_env.reset(seed=0)
     assert obs.shape == (151,) and obs.dtype == np.float32

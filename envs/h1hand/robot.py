@@ -34,7 +34,7 @@ _PRIMITIVES = {
     "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
     "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
 }
-_MIN_RADIUS = 0.01
+_SITE_RADIUS = 0.01
 _ROBOT_RGBA = (0.55, 0.58, 0.64, 1.0)
 _HAND_RGBA = (0.25, 0.26, 0.3, 1.0)
 
@@ -51,10 +51,10 @@ def _add_body(parent: mujoco.MjsBody, info: dict[str, Any]) -> mujoco.MjsBody:
     body.mass = info["mass"]
     body.ipos = info["inertia_pos"]
     body.iquat = info["inertia_quat"]
-    # The figures round inertias to 1e-6; the smallest finger links read 0. Floor them with a 1 cm solid
-    # sphere of the listed mass (below the rounding step, so still consistent with the figures).
-    floor = 0.4 * info["mass"] * _MIN_RADIUS**2
-    body.inertia = [max(v, floor) for v in info["diag_inertia"]]
+    # The figures give the inertials at full precision, and every principal inertia is positive (the smallest,
+    # the thumb bases', 1.6e-7 kg m^2), so they are used as given: no floor. A zero or degenerate one (failing
+    # the triangle inequality) would not compile: MuJoCo's compiler refuses it, which is the guard.
+    body.inertia = info["diag_inertia"]
     return body
 
 
@@ -129,7 +129,7 @@ def add_robot(spec: mujoco.MjSpec, collision: str = "hull") -> None:
     _add_collision_geoms(spec, bodies, collision)
     site_sizes = fig["collision"]["site_sizes"]
     for info in fig["sites"]:
-        radius = site_sizes.get(info["name"], _MIN_RADIUS)
+        radius = site_sizes.get(info["name"], _SITE_RADIUS)
         site = bodies[info["body"]].add_site(name=info["name"], pos=info["pos"], size=[radius, radius, radius])
         site.group = 4
     for info in fig["tendons"]:
