@@ -131,6 +131,25 @@ def test_zero_action_step_moves_the_fingers_as_upstream(run_env):
     np.testing.assert_allclose(run_env.data.qpos[fingers], UPSTREAM_ZERO_STEP_FINGERS_SEED3, rtol=0, atol=1e-6)
 
 
+def test_divergence_tool_finds_none_against_itself(run_env):
+    """tools.measure_h1hand_divergence on our env against reference runs of our own env: no divergence."""
+    from tools.h1hand_upstream_oracle import POLICIES, actions, upstream_side
+    from tools.measure_h1hand_divergence import hinge_qpos_indices, measure
+
+    hand, body = hinge_qpos_indices(run_env.model)
+    assert (hand.size, body.size) == (48, 21)
+    keyframe = run_env.keyframe_action()
+    np.testing.assert_array_equal(
+        actions("random ±1", 3, keyframe), np.random.default_rng(3).uniform(-1, 1, (1000, 61)).astype(np.float32)
+    )
+    reference = upstream_side(make("run"), [3], keyframe, chaos=False)
+    zero_rows, table = measure(run_env, keyframe, reference, [3])
+    assert zero_rows == [(3, 0.0, 0.0, 0.0)]
+    assert list(table) == list(POLICIES)
+    for runs in table.values():
+        assert runs["ours"] == runs["upstream"] and runs["body"] == runs["hand"] == 0.0
+
+
 def test_spaces_and_action_mapping(run_env):
     obs, _ = run_env.reset(seed=0)
     assert obs.shape == (151,) and obs.dtype == np.float32
