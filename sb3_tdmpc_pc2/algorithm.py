@@ -39,6 +39,8 @@ from sb3_tdmpc_pc2.saving import SavingMixin
 from sb3_tdmpc_pc2.update import UpdateMixin
 
 SelfTDMPCPC2 = TypeVar("SelfTDMPCPC2", bound="TDMPCPC2")
+#: The policy's keywords that ``_setup_model`` sets from the algorithm's own: not keys of ``policy_kwargs``.
+POLICY_KEYWORDS_SET = ("num_bins", "vmin", "vmax", "enc_lr_scale", "planner")
 
 
 class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm):
@@ -122,7 +124,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
     observation_space: spaces.Box  # Box spaces only: the replay buffer and the policy refuse others
     action_space: spaces.Box
 
-    @checks_keywords(policy_kwargs=TDMPCPolicy)
+    @checks_keywords(policy_kwargs=TDMPCPolicy, reserved={"policy_kwargs": POLICY_KEYWORDS_SET})
     @accepts_preset
     def __init__(
         self,

@@ -6,6 +6,7 @@ from a model's.
 
 from __future__ import annotations
 
+from numbers import Integral, Real
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -17,12 +18,54 @@ if TYPE_CHECKING:
     from sb3_tdmpc_pc2.algorithm import TDMPCPC2
 
 
-def check_hyperparameters(model: TDMPCPC2) -> None:
-    """Refuse hyperparameters out of their range, naming the value and the range.
+#: The hyperparameters that are integers (``None`` allowed for the second group): ``bool`` is not one here.
+INTEGER_HYPERPARAMETERS = tuple(
+    "buffer_size batch_size gradient_steps horizon num_samples num_elites num_pi_trajs num_bins model_size".split()
+)
+OPTIONAL_INTEGER_HYPERPARAMETERS = ("learning_starts", "iterations", "pretrain_steps")
+#: The hyperparameters that are real numbers (an int will do; a bool will not), ``None`` allowed for the second group.
+FLOAT_HYPERPARAMETERS = tuple(
+    "tau temperature min_std max_std prior_coef scale_threshold entropy_coef awac_lambda nominal_policy_prob rho "
+    "consistency_coef reward_coef value_coef enc_lr_scale grad_clip_norm vmin vmax".split()
+)
+OPTIONAL_FLOAT_HYPERPARAMETERS = ("discount",)
 
+
+def _type_error(model: TDMPCPC2) -> str | None:
+    """What is wrong with the first hyperparameter of the wrong type (``"num_samples must be an int, got '64' (a
+    str)"``), or ``None``."""
+
+    def is_int(value: Any) -> bool:
+        return isinstance(value, Integral) and not isinstance(value, (bool, np.bool_))
+
+    def is_float(value: Any) -> bool:
+        return isinstance(value, Real) and not isinstance(value, (bool, np.bool_))
+
+    kinds = [
+        *((name, "an int", is_int) for name in INTEGER_HYPERPARAMETERS),
+        *((name, "an int or None", lambda v: v is None or is_int(v)) for name in OPTIONAL_INTEGER_HYPERPARAMETERS),
+        *((name, "a float", is_float) for name in FLOAT_HYPERPARAMETERS),
+        *((name, "a float or None", lambda v: v is None or is_float(v)) for name in OPTIONAL_FLOAT_HYPERPARAMETERS),
+        ("learning_rate", "a float or a schedule", lambda v: is_float(v) or callable(v)),
+        ("episodic", "a bool", lambda v: isinstance(v, (bool, np.bool_))),
+    ]
+    for name, expected, fits in kinds:
+        value = getattr(model, name)
+        if not fits(value):
+            return f"{name} must be {expected}, got {value!r} (a {type(value).__name__})"
+    return None
+
+
+def check_hyperparameters(model: TDMPCPC2) -> None:
+    """Refuse hyperparameters of the wrong type or out of their range, naming the value and the type or range.
+
+    :raises TypeError: for the first one of the wrong type (checked before the ranges)
     :raises ValueError: for the first one out of range
     """
+    if (wrong := _type_error(model)) is not None:
+        raise TypeError(f"Invalid hyperparameter: {wrong}.")
     checks = [
+        (model.learning_starts >= 0, f"learning_starts must be >= 0, got {model.learning_starts}"),  # None: 0 here
         (model.horizon >= 1, f"horizon must be >= 1, got {model.horizon}"),
         (model.num_samples >= 1, f"num_samples must be >= 1, got {model.num_samples}"),
         (

@@ -1,6 +1,7 @@
 """Issue 31, the newcomer's fourth round: what a new user hit, each pinned by a test."""
 
 import os
+import re
 import stat
 
 import pytest
@@ -73,3 +74,54 @@ def test_a_replay_buffer_of_another_n_envs_is_refused_at_load(tmp_path, tiny_kwa
         two.load_replay_buffer(tmp_path / "buffer.pkl")
     assert two.replay_buffer is own  # left as it was
     two.learn(110)  # and it learns as before
+
+
+def test_a_misspelt_policy_kwargs_key_gets_did_you_mean():
+    from sb3_tdmpc_pc2 import TDMPC2
+    from sb3_tdmpc_pc2.keywords import UnknownKeywordError
+
+    message = (
+        r"^TDMPCPC2 got an unknown key 'latent_dims' in policy_kwargs\. Did you mean 'latent_dim'( or 'enc_dim')?\?$"
+    )
+    with pytest.raises(UnknownKeywordError, match=message):
+        TDMPCPC2("Pendulum-v1", policy_kwargs=dict(latent_dims=32))
+    with pytest.raises(UnknownKeywordError, match=r"TDMPC2 got an unknown key 'compiled' in policy_kwargs\. Did you"):
+        TDMPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compiled=False))
+    # a keyword of the algorithm itself, which it passes to the policy: pointed to the top level
+    with pytest.raises(UnknownKeywordError, match=r"'num_bins' in policy_kwargs: it is a keyword of TDMPCPC2; pass "):
+        TDMPCPC2("Pendulum-v1", policy_kwargs=dict(num_bins=51))
+    with pytest.raises(UnknownKeywordError, match=r"'horizon' in policy_kwargs: it is a keyword of TDMPCPC2"):
+        TDMPCPC2("Pendulum-v1", policy_kwargs=dict(horizon=5))
+    model = TDMPCPC2("Pendulum-v1", model_size=1, policy_kwargs=dict(model_size=1, num_q=3, dropout=0.0, compile=False))
+    assert model.policy.size.num_q == 3
+
+
+@pytest.mark.parametrize(
+    "keyword, value, expected",
+    [
+        ("num_samples", "64", "an int"),
+        ("batch_size", 64.0, "an int"),
+        ("horizon", True, "an int"),
+        ("iterations", "3", "an int or None"),
+        ("learning_starts", "100", "an int or None"),
+        ("prior_coef", "1.0", "a float"),
+        ("tau", False, "a float"),
+        ("discount", "0.99", "a float or None"),
+        ("learning_rate", "3e-4", "a float or a schedule"),
+        ("episodic", "False", "a bool"),
+    ],
+)
+def test_a_hyperparameter_of_the_wrong_type_is_a_clear_type_error(keyword, value, expected):
+    kind = type(value).__name__
+    message = re.escape(f"Invalid hyperparameter: {keyword} must be {expected}, got {value!r} (a {kind}).")
+    with pytest.raises(TypeError, match=f"^{message}$"):
+        TDMPCPC2("Pendulum-v1", **{keyword: value})
+
+
+def test_numpy_numbers_and_ints_for_floats_are_accepted_and_negative_seed_steps_refused():
+    import numpy as np
+
+    model = TDMPCPC2("Pendulum-v1", model_size=1, num_samples=np.int64(64), tau=1, prior_coef=np.float32(0.5))
+    assert model.num_samples == 64
+    with pytest.raises(ValueError, match=r"^Invalid hyperparameter: learning_starts must be >= 0, got -10\.$"):
+        TDMPCPC2("Pendulum-v1", learning_starts=-10)
