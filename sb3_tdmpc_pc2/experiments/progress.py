@@ -76,8 +76,18 @@ class ProgressReporter:
             seen.update(attempt=progress["attempt"], step=progress["start_step"])
             where = f"resumes from step {progress['start_step']}" if progress["start_step"] else "starts"
             self.write(f"compare: {label}: attempt {progress['attempt']} {where} ({progress['timesteps']} steps)")
-        total, done_steps = progress["timesteps"], progress["steps"] - progress["start_step"]
-        rate = done_steps / max(progress["time"] - progress["started"], 1e-9) if done_steps > 0 else None
+        total, learning_starts = progress["timesteps"], progress.get("learning_starts", 0)
+        # (steps, time) at the attempt's start and at each evaluation; a progress.json of an older version has
+        # only the start and the latest
+        history = progress.get("history")
+        points = (
+            [tuple(point) for point in history]
+            if history
+            else [
+                (progress["start_step"], progress["started"]),
+                (progress["steps"], progress["time"]),
+            ]
+        )
         rows = (
             (run_dir / "evaluations.csv").read_text().splitlines()[1:] if (run_dir / "evaluations.csv").exists() else []
         )
@@ -86,7 +96,8 @@ class ProgressReporter:
             if step <= seen["step"]:
                 continue
             seen["step"] = step
-            left = f", about {_duration(max(total - step, 0) / rate)} left" if rate and step < total else ""
+            seconds = seconds_left([p for p in points if p[0] <= step] if history else points, total, learning_starts)
+            left = f", about {_duration(seconds)} left" if seconds is not None else ""
             self.write(
                 f"compare: {label}: {step}/{total} steps ({100 * step // max(total, 1)} %), "
                 f"eval return {mean_reward:.1f}{left}"
@@ -99,6 +110,32 @@ class ProgressReporter:
                 f"compare: {label}: done, {info['steps']} steps in {_duration(seconds)} "
                 f"({len(info['attempts'])} attempt{'s' if len(info['attempts']) > 1 else ''})"
             )
+
+
+def seconds_left(points: Sequence[tuple[int, float]], total: int, learning_starts: int = 0) -> float | None:
+    """The seconds an attempt needs to reach ``total`` steps, at the speed of its training steps so far.
+
+    The first ``learning_starts`` steps of an off-policy run are random actions without updates, many times faster
+    than the steps after them: timed together with those, they made a 40 s SAC run say "0m03s left". So there is
+    no estimate while only such steps have run, and the speed is measured from the first point past them (or, with
+    one point past them, from ``learning_starts`` at the time of the point before, which counts the last few
+    random steps as training: a little long rather than short).
+
+    :param points: ``(steps, wall-clock time)`` at the attempt's start and at each evaluation since, in order
+    :param total: the steps the run is to reach
+    :param learning_starts: the random steps before the first update (0: every step trains)
+    :return: the seconds left, or ``None`` without an estimate (nothing trained yet, or done)
+    """
+    if len(points) < 2:
+        return None
+    last_step, last_time = points[-1]
+    if last_step >= total or last_step <= learning_starts:
+        return None
+    training = [point for point in points if point[0] >= learning_starts]
+    first_step, first_time = training[0] if len(training) >= 2 else (learning_starts, points[-2][1])
+    if last_step <= first_step or last_time <= first_time:
+        return None
+    return (total - last_step) * (last_time - first_time) / (last_step - first_step)
 
 
 def _duration(seconds: float) -> str:

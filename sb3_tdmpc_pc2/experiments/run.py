@@ -26,7 +26,9 @@ from sb3_tdmpc_pc2.saving import dump_replay_buffer, restore_replay_buffer
 
 TDMPC_ALGOS = ("tdmpcpc2", "tdmpc2")
 #: A run's progress, rewritten at its start and at each evaluation: attempt, start_step, started (wall-clock),
-#: timesteps (requested), steps, time. The driver's :class:`ProgressReporter` reads it with ``evaluations.csv``.
+#: timesteps (requested), steps, time, history (steps and time at the start and at each evaluation) and
+#: learning_starts (the random steps, which the time-left estimate leaves out). The driver's
+#: :class:`ProgressReporter` reads it with ``evaluations.csv``.
 PROGRESS_FILE = "progress.json"
 #: The environment variable that tells a run's process where it runs (host, and Ray node), kept in ``run.json``.
 NODE_VARIABLE = "SB3_TDMPC_COMPARE_NODE"
@@ -133,13 +135,15 @@ def run(spec: RunSpec) -> None:
     info["attempts"].append(attempt)
     # SB3's logger to stdout (the run's stdout.log): the rollout/ and train/ metrics, and eval/ at evaluations.
     model.set_logger(configure(str(run_dir), ["stdout"]))
-    progress = {
+    progress: dict[str, Any] = {
         "attempt": len(info["attempts"]),
         "start_step": start,
         "started": began,
         "timesteps": spec.timesteps,
         "steps": start,
         "time": began,
+        "history": [[start, began]],  # (steps, time) at the start and at each evaluation: the time-left estimate
+        "learning_starts": int(getattr(model, "learning_starts", 0) or 0),  # random steps: not timed as training
     }
     write_atomically(run_dir / PROGRESS_FILE, lambda file: file.write(json.dumps(progress).encode()))
 
@@ -208,6 +212,7 @@ def run(spec: RunSpec) -> None:
             self.last_eval = self.num_timesteps
             self.logger.record("eval/mean_reward", float(mean))  # type: ignore[arg-type]  # no return_episode_rewards
             progress.update(steps=self.num_timesteps, time=time.time())
+            progress["history"].append([progress["steps"], progress["time"]])
             write_atomically(run_dir / PROGRESS_FILE, lambda file: file.write(json.dumps(progress).encode()))
 
         def checkpoint(self) -> None:
