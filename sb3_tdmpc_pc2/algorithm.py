@@ -82,7 +82,8 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         config's ``actor_mode`` names (``residual``, ``sac``, ``bc_sac``, ``bc``, ``awac``) are accepted
         too. See :mod:`sb3_tdmpc_pc2.losses`.
     :param prior_coef: beta, the weight of the policy constraint (0 gives TD-MPC2); for ``tdmpc_bc`` and
-        ``tdmpc_bc_mean`` the weight of the squared error
+        ``tdmpc_bc_mean`` the weight of the squared error; ``None`` (default): 1.0, or 0.0 with
+        ``policy_objective="tdmpc2"``, whose loss has no prior term (so ``TDMPC2`` shares this default too)
     :param scale_threshold: s, the prior is active only while ``S_q > s``
     :param entropy_coef: alpha, entropy weight of the policy loss
     :param awac_lambda: temperature lambda of the AWAC weights ``exp(advantage / lambda)``
@@ -148,7 +149,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         min_std: float = 0.05,
         max_std: float = 2.0,
         policy_objective: str = "tdmpcpc2",
-        prior_coef: float = 1.0,
+        prior_coef: float | None = None,
         scale_threshold: float = 2.0,
         entropy_coef: float = 1e-4,
         awac_lambda: float = 1.0 / 3.0,
@@ -204,6 +205,8 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         self.horizon, self.iterations, self.num_samples, self.num_elites = horizon, iterations, num_samples, num_elites
         self.num_pi_trajs, self.temperature, self.min_std, self.max_std = num_pi_trajs, temperature, min_std, max_std
         self.policy_objective = resolve_policy_objective(policy_objective)
+        if prior_coef is None:
+            prior_coef = 0.0 if self.policy_objective == "tdmpc2" else 1.0
         self.prior_coef, self.scale_threshold, self.entropy_coef = prior_coef, scale_threshold, entropy_coef
         self.awac_lambda, self.nominal_policy_prob = awac_lambda, nominal_policy_prob
         self.rho, self.consistency_coef, self.reward_coef, self.value_coef = (
@@ -511,7 +514,8 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
 
 class TDMPC2(TDMPCPC2):
     """TD-MPC2: :class:`TDMPCPC2` with the policy constraint off (``policy_objective="tdmpc2"``: the Q term
-    alone), for side-by-side runs."""
+    alone), for side-by-side runs. Every other keyword and default is :class:`TDMPCPC2`'s, ``prior_coef``'s
+    included (0.0 for this objective, which has no prior term)."""
 
     def __init__(
         self, policy: str | type[TDMPCPolicy] | GymEnv = "TDMPCPolicy", env: GymEnv | str | None = None, **kwargs: Any
@@ -522,5 +526,4 @@ class TDMPC2(TDMPCPC2):
                 f"TDMPC2 is the policy_objective='tdmpc2' baseline; for policy_objective={objective!r} use "
                 "TDMPCPC2(policy_objective=...)."
             )
-        kwargs.setdefault("prior_coef", 0.0)
         super().__init__(policy, env, **kwargs)

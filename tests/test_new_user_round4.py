@@ -125,3 +125,19 @@ def test_numpy_numbers_and_ints_for_floats_are_accepted_and_negative_seed_steps_
     assert model.num_samples == 64
     with pytest.raises(ValueError, match=r"^Invalid hyperparameter: learning_starts must be >= 0, got -10\.$"):
         TDMPCPC2("Pendulum-v1", learning_starts=-10)
+
+
+def test_tdmpc2_and_the_tdmpc2_objective_share_every_default():
+    from sb3_tdmpc_pc2 import TDMPC2
+    from sb3_tdmpc_pc2.keywords import keyword_names
+
+    baseline = TDMPC2("Pendulum-v1", model_size=1)
+    same = TDMPCPC2("Pendulum-v1", model_size=1, policy_objective="tdmpc2")
+    names = set(keyword_names(TDMPCPC2.__init__)) - {"policy", "env", "preset", "_init_setup_model", "device"}
+    names = {name for name in names if hasattr(baseline, name)}
+    assert {"prior_coef", "policy_objective", "horizon", "num_samples", "learning_starts"} <= names
+    assert {name: getattr(baseline, name) for name in names} == {name: getattr(same, name) for name in names}
+    assert baseline.prior_coef == same.prior_coef == 0.0  # the objective has no prior term
+    assert TDMPCPC2("Pendulum-v1", model_size=1).prior_coef == 1.0  # the paper's beta
+    assert TDMPCPC2("Pendulum-v1", model_size=1, policy_objective="tdmpc_bc").prior_coef == 1.0
+    assert TDMPC2("Pendulum-v1", model_size=1, prior_coef=2.0).prior_coef == 2.0  # given: kept
