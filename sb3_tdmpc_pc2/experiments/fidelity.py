@@ -1,0 +1,203 @@
+"""Whether two training loops' runs of one algorithm come from the same distribution: ours against the reference's.
+
+``python -m sb3_tdmpc_pc2.experiments.fidelity --env quadruped-walk --evaluations RUN/evaluations.csv ...
+--out results/quadruped-walk/reference_loop --steps 25000 50000`` reads ``compare``'s and
+:mod:`~sb3_tdmpc_pc2.experiments.reference_loop`'s ``evaluations.csv`` files (any number; rows are told apart by
+their ``algo`` and ``seed`` columns), pairs each of our algorithms with the reference's run of it (``tdmpcpc2``
+with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``), and writes into ``--out``:
+
+* ``evaluations.csv``: every row of every input, one table (what the results rest on);
+* ``learning_curves.png``: a panel per algorithm, our loop's and the reference's mean return over seeds with
+  the seeds' range, and each seed thin;
+* ``results.md``: at each ``--steps``, per arm, the seeds that reached it, their returns, the mean and the IQM
+  with 95 % stratified-bootstrap CIs (rliable, seeded), π's return and the value bias; and per algorithm the
+  verdict of the issue's test: the two loops agree at a step when the 95 % CIs of their mean returns overlap,
+  or our mean lies inside the reference's seed range.
+
+A run that has not reached a step is left out there (the table says how many seeds each row holds).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.experiments.statistics import interval_estimates
+
+#: our algorithm -> the reference's label of the same algorithm (:data:`reference_loop.ALGO_LABELS`)
+PAIRS = {"tdmpcpc2": "reference_tdmpcpc2", "tdmpc2": "reference_tdmpc2"}
+TITLES = {"tdmpcpc2": "TD-M(PC)²", "tdmpc2": "TD-MPC2"}
+
+
+def load_tables(paths: Sequence[Path]) -> Any:
+    """Every row of the ``evaluations.csv`` files, one table, a row per (algo, seed, timesteps).
+
+    :raises ValueError: for a file without the columns of ``compare``'s table, or a row given twice
+    """
+    import pandas as pd
+
+    frames = []
+    for path in paths:
+        frame = pd.read_csv(path)
+        missing = {"algo", "seed", "timesteps", "mean_reward"} - set(frame.columns)
+        if missing:
+            raise ValueError(f"{path} is not an evaluations.csv of compare or reference_loop: no {sorted(missing)}.")
+        frames.append(frame)
+    table = pd.concat(frames, ignore_index=True)
+    twice = table.duplicated(["algo", "seed", "timesteps"])
+    if twice.any():
+        first = table[twice].iloc[0]
+        raise ValueError(
+            f"{first['algo']} seed {first['seed']} step {first['timesteps']} is in more than one input; "
+            "give each run's evaluations once."
+        )
+    return table.sort_values(["algo", "seed", "timesteps"]).reset_index(drop=True)
+
+
+def at_step(table: Any, algo: str, step: int) -> Any:
+    """The rows of ``algo`` at ``step``, a row per seed that reached it."""
+    return table[(table["algo"] == algo) & (table["timesteps"] == step)].sort_values("seed")
+
+
+def arm_summary(rows: Any, reps: int, seed: int = 0) -> dict[str, Any]:
+    """Seeds, returns, mean and IQM with their 95 % CIs, π's return and the value bias, of one arm at a step."""
+    returns = rows["mean_reward"].to_numpy(dtype=float)
+    summary: dict[str, Any] = {"seeds": rows["seed"].tolist(), "returns": returns}
+    if len(returns) == 0:
+        return summary
+    estimates = interval_estimates(returns[:, None], reps, seed=seed)
+    for stat in ("mean", "iqm"):
+        point, ci = estimates[stat]
+        summary[stat] = (float(point[0]), float(ci[0][0]), float(ci[1][0]))
+    for column in ("mean_reward_pi", "value_bias_pct"):
+        if column in rows and rows[column].notna().all():
+            summary[column] = float(rows[column].mean())
+    return summary
+
+
+def agree(ours: dict[str, Any], reference: dict[str, Any]) -> bool | None:
+    """The issue's test at one step: the 95 % CIs of the mean returns overlap, or our mean is inside the
+    reference's seed range; ``None`` while either arm has no seed there."""
+    if "mean" not in ours or "mean" not in reference:
+        return None
+    (_, reference_low, reference_high), (our_mean, our_low, our_high) = reference["mean"], ours["mean"]
+    overlap = our_low <= reference_high and reference_low <= our_high
+    inside = float(np.min(reference["returns"])) <= our_mean <= float(np.max(reference["returns"]))
+    return bool(overlap or inside)
+
+
+def _cell(summary: dict[str, Any], key: str) -> str:
+    if key not in summary:
+        return "–"
+    point, low, high = summary[key]
+    return f"{point:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
+    """The results page: an arm per row at each step, then the verdict per algorithm."""
+    lines = [
+        f"# {env}: our training loop against the reference's",
+        "",
+        "Return of the deterministic planner (5 episodes per evaluation), per arm and step: the seeds that reached",
+        f"the step, their returns, the mean and IQM over seeds with 95 % stratified-bootstrap CIs ({reps} replicates,",
+        "seeded), π's return and π's value bias (means over seeds).",
+        "",
+        "| step | arm | seeds | returns | mean [95 % CI] | IQM [95 % CI] | π alone | value bias % |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    verdicts: list[str] = []
+    for step in steps:
+        for ours_algo, reference_algo in PAIRS.items():
+            summaries = {algo: arm_summary(at_step(table, algo, step), reps) for algo in (ours_algo, reference_algo)}
+            for algo, summary in summaries.items():
+                returns = ", ".join(f"{value:.1f}" for value in summary["returns"]) or "–"
+                pi = f"{summary['mean_reward_pi']:.1f}" if "mean_reward_pi" in summary else "–"
+                bias = f"{summary['value_bias_pct']:+.1f}" if "value_bias_pct" in summary else "–"
+                lines.append(
+                    f"| {step} | `{algo}` | {len(summary['seeds'])} | {returns} | {_cell(summary, 'mean')} | "
+                    f"{_cell(summary, 'iqm')} | {pi} | {bias} |"
+                )
+            verdict = agree(summaries[ours_algo], summaries[reference_algo])
+            word = {True: "agree", False: "**differ**", None: "not yet measurable"}[verdict]
+            seeds = f"{len(summaries[ours_algo]['seeds'])} against {len(summaries[reference_algo]['seeds'])} seeds"
+            verdicts.append(f"| {TITLES[ours_algo]} | {step} | {word} | {seeds} |")
+    lines += [
+        "",
+        "Verdict (the two loops agree at a step when the 95 % CIs of their mean returns overlap, or our mean lies",
+        "inside the reference's seed range):",
+        "",
+        "| algorithm | step | our loop and the reference's | seeds (ours against the reference's) |",
+        "|---|---|---|---|",
+        *verdicts,
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot(path: Path, env: str, table: Any) -> None:
+    """A panel per algorithm: each loop's mean return over seeds, the seeds' range, and each seed thin."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(PAIRS), figsize=(11, 4), sharey=True)
+    for ax, (ours_algo, reference_algo) in zip(np.atleast_1d(axes), PAIRS.items(), strict=True):
+        for algo, label, color in ((ours_algo, "ours", "C0"), (reference_algo, "reference loop", "C3")):
+            rows = table[table["algo"] == algo]
+            if rows.empty:
+                continue
+            for _, run in rows.groupby("seed"):
+                ax.plot(run["timesteps"], run["mean_reward"], color=color, alpha=0.25, linewidth=0.8)
+            curve = rows.groupby("timesteps")["mean_reward"].agg(["mean", "min", "max"])
+            ax.plot(curve.index, curve["mean"], color=color, label=f"{label} ({rows['seed'].nunique()} seeds)")
+            ax.fill_between(curve.index, curve["min"], curve["max"], color=color, alpha=0.12)
+        ax.set_title(f"{TITLES[ours_algo]} on {env}")
+        ax.set_xlabel("environment steps")
+        ax.legend()
+    np.atleast_1d(axes)[0].set_ylabel("planner return")
+    fig.tight_layout()
+    write_atomically(path, lambda file: fig.savefig(file, format="png", dpi=110))
+    plt.close(fig)
+
+
+def publish(env: str, paths: Sequence[Path], out: Path, steps: Sequence[int], reps: int = 2000) -> str:
+    """Write ``evaluations.csv``, ``learning_curves.png`` and ``results.md`` into ``out``; return the page."""
+    table = load_tables(paths)
+    out.mkdir(parents=True, exist_ok=True)
+    text = table.to_csv(index=False, float_format="%.8g")
+    write_atomically(out / "evaluations.csv", lambda file: file.write(text.encode()))
+    plot(out / "learning_curves.png", env, table)
+    page = markdown(env, table, steps, reps)
+    write_atomically(out / "results.md", lambda file: file.write(page.encode()))
+    return page
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_tdmpc_pc2.experiments.fidelity",
+        description="Our training loop's runs against the reference's (compare's and reference_loop's "
+        "evaluations.csv): one table, the curves side by side, and per algorithm whether they agree.",
+    )
+    parser.add_argument("--env", required=True, help="the task, for titles")
+    parser.add_argument("--evaluations", type=Path, nargs="+", required=True, help="evaluations.csv files")
+    parser.add_argument("--out", type=Path, required=True, help="folder for the table, figure and results.md")
+    parser.add_argument("--steps", type=int, nargs="+", default=[25000, 50000], help="steps to compare at")
+    parser.add_argument("--bootstrap-reps", type=int, default=2000)
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> str:
+    args = parse_args(argv)
+    page = publish(args.env, args.evaluations, args.out, args.steps, args.bootstrap_reps)
+    print(page)
+    return page
+
+
+if __name__ == "__main__":
+    main()

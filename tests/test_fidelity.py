@@ -1,0 +1,64 @@
+"""The fidelity report: our loop's runs against the reference's, per algorithm and step."""
+
+import pandas as pd
+import pytest
+
+from sb3_tdmpc_pc2.experiments import fidelity
+
+
+def _table(tmp_path, name, algo, returns_by_seed, steps=(25000, 50000)):
+    rows = [
+        {
+            "algo": algo,
+            "seed": seed,
+            "timesteps": step,
+            "mean_reward": value + i,
+            "mean_reward_pi": 1.0,
+            "value_bias_pct": 10.0,
+            "run_seconds": 60.0,
+        }
+        for seed, value in enumerate(returns_by_seed)
+        for i, step in enumerate(steps)
+    ]
+    path = tmp_path / f"{name}.csv"
+    pd.DataFrame(rows).to_csv(path, index=False)
+    return path
+
+
+def test_agree_overlap_or_inside_the_reference_range():
+    reference = {"returns": [100.0, 200.0, 300.0], "mean": (200.0, 100.0, 300.0)}
+    assert fidelity.agree({"returns": [150.0], "mean": (150.0, 140.0, 160.0)}, reference) is True
+    # CIs apart, but our mean inside the reference's seeds' range: agree
+    narrow = {"returns": [100.0, 300.0], "mean": (200.0, 199.0, 201.0)}
+    assert fidelity.agree({"returns": [250.0], "mean": (250.0, 249.0, 251.0)}, narrow) is True
+    # apart and outside: differ
+    assert fidelity.agree({"returns": [900.0], "mean": (900.0, 890.0, 910.0)}, reference) is False
+    assert fidelity.agree({"returns": []}, reference) is None
+
+
+def test_publish_writes_one_table_the_figure_and_the_verdicts(tmp_path):
+    paths = [
+        _table(tmp_path, "ours1", "tdmpcpc2", [100.0, 120.0, 140.0]),
+        _table(tmp_path, "ours2", "tdmpc2", [400.0, 420.0, 440.0]),
+        _table(tmp_path, "ref1", "reference_tdmpcpc2", [110.0, 130.0]),
+        _table(tmp_path, "ref2", "reference_tdmpc2", [900.0, 950.0], steps=(25000,)),  # a run cut at 25k
+    ]
+    page = fidelity.publish("quadruped-walk", paths, tmp_path / "out", [25000, 50000], reps=200)
+    table = pd.read_csv(tmp_path / "out" / "evaluations.csv")
+    assert set(table["algo"]) == {"tdmpcpc2", "tdmpc2", "reference_tdmpcpc2", "reference_tdmpc2"}
+    assert len(table) == 3 * 2 + 3 * 2 + 2 * 2 + 2
+    assert (tmp_path / "out" / "learning_curves.png").stat().st_size > 0
+    assert "| TD-M(PC)² | 25000 | agree | 3 against 2 seeds |" in page
+    assert "| TD-MPC2 | 25000 | **differ** | 3 against 2 seeds |" in page
+    assert "| TD-MPC2 | 50000 | not yet measurable | 3 against 0 seeds |" in page
+    assert "| 25000 | `tdmpcpc2` | 3 | 100.0, 120.0, 140.0 | 120.0 [" in page
+
+
+def test_a_run_given_twice_is_refused(tmp_path):
+    path = _table(tmp_path, "ours", "tdmpcpc2", [100.0])
+    with pytest.raises(ValueError, match="more than one input"):
+        fidelity.load_tables([path, path])
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame({"step": [1], "reward": [2]}).to_csv(bad, index=False)
+    with pytest.raises(ValueError, match="not an evaluations.csv"):
+        fidelity.load_tables([bad])
