@@ -8,7 +8,9 @@
   sqlite:///study.db --study-name NAME`` lets several machines share one study); each trial stores the rest
   of the configuration it ran with (the config's fixed keys and the derived ``num_elites``, ``num_pi_trajs``)
   as user attributes, which the "Best trial" report lists beside its params;
-* ``train`` reads ``zoo_configs/{algo}.yml`` unless ``--conf-file`` is given.
+* ``train`` reads ``zoo_configs/{algo}.yml`` unless ``--conf-file`` is given; a variant's config (a top-level
+  ``algo:`` and ``base:``, such as ``zoo_configs/cpu_small/bc.yml``) is resolved to its entry for ``--env`` (the
+  base's entry with the variant's ``hyperparams:``), which rl-zoo3 reads as a config of its own.
 
 Examples::
 
@@ -26,6 +28,7 @@ import json
 import os
 import runpy
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -197,6 +200,59 @@ def with_default_config(args: Sequence[str]) -> list[str]:
     return args
 
 
+def _conf_file(args: Sequence[str]) -> tuple[int, str] | None:
+    """Where ``--conf-file`` (``-conf``, ``--conf-file=``) is in ``args``: its value's token's index, and the value."""
+    for i, arg in enumerate(args):
+        if arg in ("-conf", "--conf-file") and i + 1 < len(args):
+            return i + 1, args[i + 1]
+        if arg.startswith("--conf-file="):
+            return i, arg.split("=", 1)[1]
+    return None
+
+
+def resolve_variant(args: Sequence[str], folder: Path) -> list[str]:
+    """``args`` of ``train`` with a variant's ``--conf-file`` (a file with a top-level ``base:``) replaced by a file in
+    ``folder`` that holds its entry for ``--env``, resolved: the base's entry with the variant's ``hyperparams:``
+    set (as ``compare --algos`` reads it; a base without that entry gives its ``default``, as rl-zoo3 does).
+    rl-zoo3 looks for the env's entry in the file itself and knows no ``base:``. Other ``args`` are returned as given.
+
+    :raises SystemExit: when ``--algo`` is not the variant's ``algo:``, or the base has no entry for the env
+    """
+    import yaml
+
+    from sb3_tdmpc_pc2.experiments.configs import _raw_entry, _read_yaml
+
+    args = list(args)
+    found = _conf_file(args)
+    if found is None or not found[1].endswith((".yml", ".yaml")) or not Path(found[1]).is_file():
+        return args
+    config = Path(found[1])
+    data = _read_yaml(config)
+    if data.get("base") is None:
+        return args
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--algo", default="ppo")  # rl-zoo3's default
+    parser.add_argument("--env", default="CartPole-v1")
+    known = parser.parse_known_args(args)[0]
+    if data.get("algo", known.algo) != known.algo:
+        raise SystemExit(f"zoo: error: {config} is a variant of algo {data['algo']}: pass --algo {data['algo']}.")
+    try:
+        entry = _raw_entry(config, known.env)
+    except ValueError as missing:
+        try:
+            entry = _raw_entry(config, "default")
+        except ValueError:
+            raise SystemExit(f"zoo: error: {missing}") from missing
+    resolved = folder / config.name
+    resolved.write_text(
+        f"# {known.env} of {config}, with its base: {data['base']} resolved (python -m sb3_tdmpc_pc2.zoo)\n"
+        + yaml.safe_dump({known.env: entry}, sort_keys=False)
+    )
+    index, _ = found
+    args[index] = str(resolved) if args[index] == found[1] else f"--conf-file={resolved}"
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run an rl-zoo3 script: ``main(["train", "--algo", "tdmpcpc2", "--env", "cartpole-swingup"])``."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -207,10 +263,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise SystemExit(usage())
     register()
     script, args = argv[0], argv[1:]
+    resolved = tempfile.TemporaryDirectory(prefix="sb3_tdmpc_zoo_")  # a variant's resolved config, for the run
+    given = args  # with the config file the user named (not a variant's resolved copy), for the messages
     if script == "train":
         from rl_zoo3.train import train as run
 
-        args = with_default_config(args)
+        given = with_default_config(args)
+        args = resolve_variant(given, Path(resolved.name))
     elif script == "enjoy":
         from rl_zoo3.enjoy import enjoy as run
 
@@ -232,9 +291,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         run()
     except UnknownKeywordError as error:  # a misspelt config key: the message, not rl-zoo3's long traceback
-        raise SystemExit(f"zoo: error: {error} Fix the key in {_hyperparameter_sources(args)}.") from error
+        raise SystemExit(f"zoo: error: {error} Fix the key in {_hyperparameter_sources(given)}.") from error
     finally:
         sys.argv = saved_argv
+        resolved.cleanup()
 
 
 def _hyperparameter_sources(args: Sequence[str]) -> str:

@@ -141,3 +141,36 @@ def test_tdmpc2_and_the_tdmpc2_objective_share_every_default():
     assert TDMPCPC2("Pendulum-v1", model_size=1).prior_coef == 1.0  # the paper's beta
     assert TDMPCPC2("Pendulum-v1", model_size=1, policy_objective="tdmpc_bc").prior_coef == 1.0
     assert TDMPC2("Pendulum-v1", model_size=1, prior_coef=2.0).prior_coef == 2.0  # given: kept
+
+
+ZOO_TINY = [
+    "learning_starts:100",
+    "pretrain_steps:10",
+    "batch_size:16",
+    "buffer_size:2000",
+    "num_samples:16",
+    "num_elites:4",
+    "num_pi_trajs:2",
+    "iterations:2",
+    "policy_kwargs:dict(latent_dim=16,mlp_dim=32,enc_dim=32,num_q=2)",
+]
+
+
+def test_a_variant_config_trains_through_the_zoo_as_zoo_md_shows(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    import yaml
+
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR, main
+
+    env, logs = "cartpole-balance", tmp_path / "logs"
+    variant = CONFIG_DIR / "cpu_small" / "bc.yml"
+    assert yaml.safe_load(variant.read_text())["base"] == "tdmpcpc2.yml"  # a derived variant, no entries of its own
+    common = ["--env", env, "-n", "110", "-f", str(logs), "--eval-freq", "-1", "--seed", "0", "--verbose", "0"]
+    main(["train", "--algo", "tdmpcpc2", "--conf-file", str(variant), *common, "--hyperparams", *ZOO_TINY])
+    run = logs / "tdmpcpc2" / f"{env}_1"
+    model = TDMPCPC2.load(run / f"{env}.zip")
+    assert model.policy_objective == "bc" and model.num_samples == 16  # the variant's key, and the override
+    config = dict(yaml.load((run / env / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
+    assert config["policy_objective"] == "bc" and config["scale_threshold"] == 2.0  # the base's entry, resolved
+    with pytest.raises(SystemExit, match=r"bc\.yml is a variant of algo tdmpcpc2: pass --algo tdmpcpc2"):
+        main(["train", "--algo", "tdmpc2", f"--conf-file={variant}", *common])
