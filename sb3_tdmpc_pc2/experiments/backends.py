@@ -6,11 +6,15 @@ attempt that fails (or whose Ray worker is lost) is retried, and the run resumes
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -20,6 +24,8 @@ from sb3_tdmpc_pc2.experiments.progress import ProgressReporter
 from sb3_tdmpc_pc2.experiments.run import NODE_VARIABLE
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+#: The exit code of a run's process, and of ``compare``, stopped by Ctrl-C (128 + SIGINT, as a shell reports it).
+INTERRUPTED = 130
 
 
 def default_threads(num_cpus: int | None, parallel_runs: int, cluster: bool) -> int:
@@ -65,23 +71,80 @@ def run_grid(
         _run_grid(run_dirs, backend, address, num_cpus, max_retries, threads)
 
 
+class Interrupted(RuntimeError):
+    """A run's process stopped by Ctrl-C (SIGINT): not retried."""
+
+
+class _Workers:
+    """The local pool's run processes, so that Ctrl-C stops every one of them and starts no other."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._processes: set[subprocess.Popen[bytes]] = set()
+        self.stopped = False
+
+    def start(self, args: list[str], **kwargs: Any) -> subprocess.Popen[bytes]:
+        with self._lock:
+            if self.stopped:
+                raise Interrupted("interrupted before it started")
+            process = subprocess.Popen(args, **kwargs)
+            self._processes.add(process)
+            return process
+
+    def finished(self, process: subprocess.Popen[bytes]) -> None:
+        with self._lock:
+            self._processes.discard(process)
+
+    def stop(self, grace: float = 2.0, timeout: float = 60.0) -> None:
+        """Start no more processes, and end the running ones: a Ctrl-C in a terminal has reached them already
+        (they record it and exit); those still running after ``grace`` seconds get SIGINT, and after ``timeout``
+        more, SIGKILL."""
+        with self._lock:
+            self.stopped = True
+            processes = list(self._processes)
+        for signal_number, seconds in ((None, grace), (signal.SIGINT, timeout), (signal.SIGKILL, None)):
+            deadline = time.monotonic() + (seconds or 0)
+            for process in processes:
+                if signal_number is not None and process.poll() is None:
+                    process.send_signal(signal_number)
+            for process in processes:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    process.wait(timeout=None if seconds is None else max(0.0, deadline - time.monotonic()))
+            processes = [process for process in processes if process.poll() is None]
+            if not processes:
+                return
+
+
 def _run_grid(
     run_dirs: Sequence[str], backend: str, address: str | None, num_cpus: int | None, max_retries: int, threads: int
 ) -> None:
     """The body of :func:`run_grid`, without the progress lines."""
     if backend == "local":
+        workers = _Workers()
 
         def with_retries(run_dir: str) -> str:
             for attempt in range(max_retries + 1):
                 try:
-                    return _execute(run_dir)
+                    return _execute(run_dir, workers)
+                except Interrupted:
+                    raise
                 except RuntimeError:
-                    if attempt == max_retries:
+                    if attempt == max_retries or workers.stopped:
                         raise
             raise AssertionError("unreachable")
 
-        with ThreadPoolExecutor(max_workers=max(1, (num_cpus or os.cpu_count() or 1) // threads)) as pool:
+        pool = ThreadPoolExecutor(max_workers=max(1, (num_cpus or os.cpu_count() or 1) // threads))
+        try:
             list(pool.map(with_retries, run_dirs))
+        except KeyboardInterrupt:  # Ctrl-C: no retry, no new run; every running one ends at its last checkpoint
+            workers.stop()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        except Interrupted as error:  # a run's own process was interrupted (SIGINT sent to it alone)
+            workers.stop()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise KeyboardInterrupt(str(error)) from error
+        pool.shutdown(wait=True)
         return
     import ray
 
@@ -106,8 +169,9 @@ def _run_grid(
             ray.shutdown()
 
 
-def _execute(run_dir: str) -> str:
-    """One attempt of a run, in a fresh Python process; raises if the process does not succeed."""
+def _execute(run_dir: str, workers: _Workers | None = None) -> str:
+    """One attempt of a run, in a fresh Python process; raises if the process does not succeed
+    (:class:`Interrupted` if it was stopped by Ctrl-C). ``workers``: the local pool's, which starts it."""
     threads = json.loads((Path(run_dir) / "spec.json").read_text()).get("threads", 1)
     python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
     env = {
@@ -117,13 +181,18 @@ def _execute(run_dir: str) -> str:
         "PYTHONUNBUFFERED": "1",
         NODE_VARIABLE: _node_name(),
     }
+    command = [sys.executable, "-m", "sb3_tdmpc_pc2.experiments.compare", "--worker", run_dir]
     with open(Path(run_dir) / "stdout.log", "a") as log:
-        code = subprocess.run(
-            [sys.executable, "-m", "sb3_tdmpc_pc2.experiments.compare", "--worker", run_dir],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=env,
-        ).returncode
+        if workers is None:
+            code = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=env).returncode
+        else:
+            process = workers.start(command, stdout=log, stderr=subprocess.STDOUT, env=env)
+            try:
+                code = process.wait()
+            finally:
+                workers.finished(process)
+    if code in (INTERRUPTED, -signal.SIGINT):
+        raise Interrupted(f"run {run_dir} was interrupted (Ctrl-C)")
     if code != 0:
         raise RuntimeError(f"run {run_dir} exited with code {code} (see its stdout.log)")
     return run_dir

@@ -52,7 +52,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sb3_tdmpc_pc2.experiments.backends import default_threads, run_grid
+from sb3_tdmpc_pc2.experiments.backends import INTERRUPTED, default_threads, run_grid
 from sb3_tdmpc_pc2.experiments.configs import _entry, check_env, resolve_algos
 from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
 from sb3_tdmpc_pc2.experiments.report import report
@@ -134,7 +134,10 @@ def main(argv: Sequence[str] | None = None) -> str:
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--worker"]:
-        run(RunSpec(**json.loads((Path(argv[1]) / "spec.json").read_text())))
+        try:
+            run(RunSpec(**json.loads((Path(argv[1]) / "spec.json").read_text())))
+        except KeyboardInterrupt:  # recorded in run.json; the driver does not retry this exit code
+            raise SystemExit(INTERRUPTED) from None
         return ""
     args = parse_args(argv)
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
@@ -193,11 +196,19 @@ def main(argv: Sequence[str] | None = None) -> str:
 
 
 def cli() -> None:
-    """The console script (``tdmpcpc2-compare``): :func:`main`, a bad argument reported without a traceback."""
+    """The console script (``tdmpcpc2-compare``): :func:`main`, a bad argument reported without a traceback, and
+    Ctrl-C (which stops every run) with a line saying how to resume."""
     try:
         main()
     except ValueError as error:
         raise SystemExit(f"compare: error: {error}") from None
+    except KeyboardInterrupt:
+        print(
+            "compare: interrupted: every run stopped, at its last checkpoint; the same command resumes them.",
+            file=sys.stderr,
+            flush=True,
+        )
+        raise SystemExit(INTERRUPTED) from None
 
 
 if __name__ == "__main__":

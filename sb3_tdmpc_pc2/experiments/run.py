@@ -236,14 +236,25 @@ def run(spec: RunSpec) -> None:
                     old.unlink()
 
     callback = RunCallback()
-    if spec.timesteps > start:
-        # Off-policy algorithms dump their metrics every log_interval episodes (SB3's default: 4); every episode here.
-        log_interval: dict[str, Any] = {"log_interval": 1} if isinstance(model, OffPolicyAlgorithm) else {}
-        model.learn(spec.timesteps - start, callback=callback, reset_num_timesteps=start == 0, **log_interval)
-    else:  # resumed after the last step (a crash between the final checkpoint and done)
-        callback.init_callback(model)
-    callback.finish()
-    save_info(model.num_timesteps, done=True)
+    try:
+        if spec.timesteps > start:
+            # Off-policy algorithms dump their metrics every log_interval episodes (SB3's default: 4); every episode.
+            log_interval: dict[str, Any] = {"log_interval": 1} if isinstance(model, OffPolicyAlgorithm) else {}
+            model.learn(spec.timesteps - start, callback=callback, reset_num_timesteps=start == 0, **log_interval)
+        else:  # resumed after the last step (a crash between the final checkpoint and done)
+            callback.init_callback(model)
+        callback.finish()
+        save_info(model.num_timesteps, done=True)
+    except KeyboardInterrupt:  # Ctrl-C: the attempt is recorded as interrupted, at its last checkpoint
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second one must not cut this record short
+        attempt["interrupted"] = True
+        write_atomically(info_path, lambda file: file.write(json.dumps(info, indent=1).encode()))
+        print(
+            f"compare: interrupted at step {model.num_timesteps}; the run resumes from its checkpoint at step "
+            f"{attempt['end_step']}",
+            flush=True,
+        )
+        raise
 
 
 def plan_run(spec: RunSpec) -> str:
