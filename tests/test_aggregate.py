@@ -131,8 +131,8 @@ def test_published_evaluations_round_trip_and_stand_in_for_the_runs(runs: Path) 
             for key in ("timesteps", "seconds", "mean_reward", "value_bias_pct", "q_estimate"):
                 np.testing.assert_allclose(back[algo][key], loaded[algo][key])
         shutil.rmtree(folder / "runs")
-    # the published tables alone give the same aggregate (the CI bounds vary between bootstrap calls)
-    assert _points(_main(runs)) == _points(from_runs)
+    # the published tables alone give the same aggregate, CI bounds included (the bootstrap is seeded)
+    assert _main(runs) == from_runs
     with pytest.raises(ValueError, match=r"no evaluations of z seed\(s\) \[0, 1, 2\]; it holds \['x', 'y'\]"):
         read_evaluations(runs / "compare" / "task-a" / "evaluations.csv", ["z"], range(3))
 
@@ -164,3 +164,54 @@ def test_tasks_from_an_earlier_scores_file(runs: Path) -> None:
     earlier.write_text(json.dumps(stale))
     with pytest.raises(ValueError, match=r"scores at step 50 / 1000, not at --step 100 / --scale 1000"):
         _main(runs, "--scores", str(earlier))
+
+
+def test_the_bootstrap_is_seeded_and_leaves_numpys_global_state_alone(runs: Path) -> None:
+    """rliable's stratified bootstrap draws from numpy's global generator (its random_state is not used for the
+    indices): the CI bounds varied between calls (issue 31). Seeded, they are the same for the same --seed."""
+    scores = {
+        "x": np.array([[1.0, 0.6], [0.8, 0.5], [0.7, 0.0], [0.9, 0.4]]),
+        "y": np.array([[0.7, 0.55], [0.65, 0.45], [0.6, 0.35], [0.2, 0.3]]),
+    }
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    first = aggregate.aggregate_estimates(scores, reps=300)
+    assert np.array_equal(np.random.get_state()[1], before)  # the caller's random stream is not consumed
+    assert aggregate.aggregate_estimates(scores, reps=300) == first
+    assert aggregate.aggregate_estimates(scores, reps=300, seed=1) != first
+    pair = aggregate.probability_of_improvement(scores["x"], scores["y"], reps=300)
+    assert aggregate.probability_of_improvement(scores["x"], scores["y"], reps=300) == pair
+    text = _main(runs)
+    assert _main(runs) == text and "(200 replicates, seed 0, rliable)" in text  # the whole report, CIs included
+    assert _main(runs, "--seed", "7") != text
+
+
+def _git(folder: Path, *args: str) -> None:
+    import subprocess
+
+    subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-C", str(folder), *args], check=True, capture_output=True
+    )
+
+
+def test_tracked_results_are_not_overwritten_without_force(runs: Path) -> None:
+    """The literal documented command writes into the tracked results/dmc/: it may reproduce the committed files
+    (then nothing changes), but other figures are refused unless --force."""
+    import shutil
+
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    out = runs / "out"
+    _main(runs)
+    _git(runs, "init", "-q")
+    _git(runs, "add", "out")
+    _git(runs, "commit", "-q", "-m", "results")
+    committed = {name: (out / name).read_bytes() for name in ("results.md", "scores.json", "aggregate.png")}
+    text = _main(runs)  # the same data and seed: the committed results, reproduced
+    assert {name: (out / name).read_bytes() for name in committed} == committed
+    refused = r"holds results\.md, scores\.json, aggregate\.png, tracked by git, and this report changes results\.md: "
+    with pytest.raises(ValueError, match=refused + "pass --force"):
+        _main(runs, "--seed", "7")  # other CI bounds
+    assert {name: (out / name).read_bytes() for name in committed} == committed
+    forced = _main(runs, "--seed", "7", "--force")
+    assert (out / "results.md").read_text() == forced != text

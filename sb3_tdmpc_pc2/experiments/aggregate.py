@@ -13,7 +13,9 @@ out). A task enters the aggregate only when every run of every algorithm has bee
 the others are listed as missing, so the command can be rerun while a queue of tasks is still running.
 Returns are divided by ``--scale`` (1000, DMControl's maximum return). Writes ``results.md``, ``scores.json``
 and ``aggregate.png`` (the interval estimates at ``--step`` and the IQM over the steps every included task
-has) into ``--out``.
+has) into ``--out``. The bootstrap is seeded (``--seed``): the same runs give the same report. Outputs that git
+tracks in ``--out`` (the committed ``results/dmc/``) are left alone when the report reproduces them, and are
+overwritten with a different report only with ``--force``.
 
 The published reference is ``REFERENCE/PUBLISHED/TASK.csv`` (columns ``step, reward, seed``): its mean over
 seeds at ``--step``, per task, and the ratio of an algorithm's IQM to it.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,7 +169,9 @@ def probability_of_improvement(
     return float(np.asarray(points["pair"]).ravel()[0]), (float(ci[0]), float(ci[1]))
 
 
-def iqm_curve(tasks: Sequence[TaskScores], algo: str, scale: float, reps: int) -> tuple[np.ndarray, np.ndarray, Any]:
+def iqm_curve(
+    tasks: Sequence[TaskScores], algo: str, scale: float, reps: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, Any]:
     """Aggregate IQM over the evaluation steps shared by every task: ``(steps, point, ci (2, steps))``."""
     from rliable import metrics
 
@@ -179,7 +184,7 @@ def iqm_curve(tasks: Sequence[TaskScores], algo: str, scale: float, reps: int) -
         {algo: stacked / scale},
         lambda x: np.array([metrics.aggregate_iqm(x[..., i]) for i in range(len(steps))]),
         reps,
-        0,
+        seed,
     )
     return steps, points[algo], cis[algo]
 
@@ -213,8 +218,18 @@ def report(
     reference: Path | None = None,
     published: str = "tdmpc2",
     dims: dict[str, int | None] | None = None,
+    seed: int = 0,
+    force: bool = False,
 ) -> str:
-    """Write ``results.md`` and ``aggregate.png`` into ``out``; return the Markdown."""
+    """Write ``results.md``, ``scores.json`` and ``aggregate.png`` into ``out``; return the Markdown.
+
+    The bootstrap is seeded with ``seed``, so the same runs give the same report. Files of ``out`` that git
+    tracks (the committed ``results/dmc/``) are left as they are when the report reproduces them, and are not
+    overwritten with other figures unless ``force``.
+
+    :raises TrackedOutputsDiffer: when ``out`` holds git-tracked outputs that this report would change, without
+        ``force`` (nothing is written)
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -225,9 +240,8 @@ def report(
             f"No task has every run evaluated at step {step} yet (missing: {', '.join(missing)}). Run compare on "
             "them first, or pass a --step the runs have reached."
         )
-    out.mkdir(parents=True, exist_ok=True)
     scores = {algo: np.stack([task.at(algo, step) for task in tasks], axis=1) / scale for algo in algos}
-    estimates = aggregate_estimates(scores, reps)
+    estimates = aggregate_estimates(scores, reps, seed)
     reference_means = {task.name: published_at(reference, published, task.name, step) for task in tasks}
     dims = dims or {}
 
@@ -250,7 +264,7 @@ def report(
         )
     lines += [
         f"Returns / {scale:g}; {scores[algos[0]].shape[0]} seeds per task; IQM and mean over all runs of all tasks, "
-        f"95 % stratified-bootstrap CIs ({reps} replicates, rliable).",
+        f"95 % stratified-bootstrap CIs ({reps} replicates, seed {seed}, rliable).",
         "",
         "| algo | IQM | mean | IQM ÷ published mean |",
         "|---|---|---|---|",
@@ -270,10 +284,8 @@ def report(
         lines.append(f"| {published} (published, {len(pooled)} runs) | {_iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
     if len(algos) >= 2:
         x, y = algos[0], algos[1]
-        lines += [
-            "",
-            f"P({x} > {y}), averaged over tasks: {interval(probability_of_improvement(scores[x], scores[y], reps))}.",
-        ]
+        improvement = probability_of_improvement(scores[x], scores[y], reps, seed)
+        lines += ["", f"P({x} > {y}), averaged over tasks: {interval(improvement)}."]
     lines += [
         "",
         "Per task (IQM over seeds; with 3 seeds the IQM is the mean) and the ratio of each algorithm's IQM to the "
@@ -314,6 +326,19 @@ def report(
             ),
         ]
 
+    text = "\n".join(lines) + "\n"
+    stored = json.dumps(
+        {
+            "step": step,
+            "scale": scale,
+            "tasks": names,
+            "scores": {algo: score.tolist() for algo, score in scores.items()},
+            "value_bias_iqm": {algo: {task.name: task.bias_iqm(algo, step) for task in tasks} for algo in algos},
+        }
+    )
+    if not _may_write(out, {"results.md": text, "scores.json": stored}, force, text):
+        return text
+    out.mkdir(parents=True, exist_ok=True)
     curves = all(task.has_curves for task in tasks)
     fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(11 if curves else 6.5, 4), squeeze=False)
     axes = axes[0]
@@ -329,7 +354,7 @@ def report(
     axes[0].grid(alpha=0.3)
     if curves:
         for algo in algos:
-            steps, point, ci = iqm_curve(tasks, algo, scale, reps)
+            steps, point, ci = iqm_curve(tasks, algo, scale, reps, seed)
             axes[1].plot(steps, point, label=algo)
             axes[1].fill_between(steps, ci[0], ci[1], alpha=0.25)
         if published_mean is not None:
@@ -341,20 +366,58 @@ def report(
     fig.savefig(out / "aggregate.png", dpi=120)
     plt.close(fig)
 
-    text = "\n".join(lines) + "\n"
     (out / "results.md").write_text(text)
-    (out / "scores.json").write_text(
-        json.dumps(
-            {
-                "step": step,
-                "scale": scale,
-                "tasks": names,
-                "scores": {algo: score.tolist() for algo, score in scores.items()},
-                "value_bias_iqm": {algo: {task.name: task.bias_iqm(algo, step) for task in tasks} for algo in algos},
-            }
-        )
-    )
+    (out / "scores.json").write_text(stored)
     return text
+
+
+#: What :func:`report` writes into its ``out``.
+OUTPUTS = ("results.md", "scores.json", "aggregate.png")
+
+
+class TrackedOutputsDiffer(ValueError):
+    """``out`` holds outputs tracked by git that a report would change (``text``: the report not written)."""
+
+    def __init__(self, message: str, text: str):
+        super().__init__(message)
+        self.text = text
+
+
+def tracked_outputs(out: Path) -> list[str]:
+    """The files of :data:`OUTPUTS` in ``out`` that git tracks (none outside a git work tree, or without git)."""
+    if not out.is_dir():
+        return []
+    try:
+        listed = subprocess.run(
+            ["git", "-C", str(out), "ls-files", "--", *OUTPUTS], capture_output=True, text=True, timeout=60
+        )
+    except (OSError, subprocess.SubprocessError):
+        return []
+    names = {Path(line).name for line in listed.stdout.splitlines()} if listed.returncode == 0 else set()
+    return [name for name in OUTPUTS if name in names]
+
+
+def _may_write(out: Path, texts: dict[str, str], force: bool, report_text: str) -> bool:
+    """Whether :func:`report` writes its outputs: always where git tracks none of them; where it does (e.g. the
+    committed ``results/dmc/``), not when ``texts`` are what the files hold already (the committed figures,
+    reproduced: nothing to rewrite, the figure included), and otherwise only with ``force``.
+
+    :raises TrackedOutputsDiffer: for tracked outputs that would change, without ``force``
+    """
+    tracked = tracked_outputs(out)
+    if not tracked:
+        return True
+    differ = [name for name, text in texts.items() if not (out / name).is_file() or (out / name).read_text() != text]
+    if not differ:
+        print(f"aggregate: {out}: the report reproduces the committed {' and '.join(texts)}; nothing rewritten.")
+        return False
+    if force:
+        return True
+    raise TrackedOutputsDiffer(
+        f"{out} holds {', '.join(tracked)}, tracked by git, and this report changes {' and '.join(differ)}: "
+        "pass --force to overwrite them (to regenerate the committed results), or another --out.",
+        report_text,
+    )
 
 
 def _iqm(values: np.ndarray) -> float:
@@ -381,6 +444,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--published", default="tdmpc2", help="the reference NAME to compare with")
     parser.add_argument("--bootstrap-reps", type=int, default=2000, help="stratified-bootstrap replicates")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the bootstrap: the same runs and seed give the same CIs"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite outputs in --out that git tracks (e.g. results/dmc/) when the report differs from them",
+    )
     parser.add_argument("--no-action-dims", action="store_true", help="do not build the envs for their action dim")
     parser.add_argument("--out", type=Path, required=True, help="where results.md and aggregate.png go")
     return parser.parse_args(argv)
@@ -398,18 +469,24 @@ def main(argv: Sequence[str] | None = None) -> str:
     tasks = [scores for scores in loaded.values() if scores is not None]
     missing = [task for task, scores in loaded.items() if scores is None]
     dims = None if args.no_action_dims else action_dims([task.name for task in tasks])
-    text = report(
-        tasks,
-        missing,
-        args.algos,
-        args.step,
-        args.scale,
-        args.bootstrap_reps,
-        args.out,
-        args.reference,
-        args.published,
-        dims,
-    )
+    try:
+        text = report(
+            tasks,
+            missing,
+            args.algos,
+            args.step,
+            args.scale,
+            args.bootstrap_reps,
+            args.out,
+            args.reference,
+            args.published,
+            dims,
+            args.seed,
+            args.force,
+        )
+    except TrackedOutputsDiffer as error:
+        print(error.text)  # the report, not written
+        raise
     print(text)
     return text
 

@@ -15,15 +15,26 @@ Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
 def bootstrap(
     score_dict: dict[str, Any], aggregate: Callable[..., Any], reps: int, seed: int = 0
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """rliable's ``get_interval_estimates`` (95 % stratified-bootstrap CIs), ``seed`` passed as its
-    ``random_state``. Point estimates are exact; the CI bounds still vary in the third decimal between calls."""
+    """rliable's ``get_interval_estimates`` (95 % stratified-bootstrap CIs), reproducible: the same ``seed``
+    gives the same CI bounds.
+
+    rliable's bootstraps draw their resampling indices from numpy's global generator (``np.random.choice`` in
+    ``update_indices``), not from the ``random_state`` they are given, so the bounds varied between calls. The
+    global generator is seeded with ``seed`` for the call and given back its former state afterwards (the
+    caller's random stream is left as it was); ``seed`` is passed as ``random_state`` too.
+    """
     from rliable import library
 
-    with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
-        warnings.simplefilter("ignore", FutureWarning)
-        return library.get_interval_estimates(
-            score_dict, aggregate, reps=reps, random_state=np.random.RandomState(seed)
-        )
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch deprecates rliable's `random_state` keyword
+            warnings.simplefilter("ignore", FutureWarning)
+            return library.get_interval_estimates(
+                score_dict, aggregate, reps=reps, random_state=np.random.RandomState(seed)
+            )
+    finally:
+        np.random.set_state(state)
 
 
 def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> Estimates:
