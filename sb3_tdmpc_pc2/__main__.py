@@ -11,17 +11,10 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
-from sb3_tdmpc_pc2.presets import PRESETS
-
-
-def default_threads(model_size: int, preset: str | None) -> int | None:
-    """Torch threads for a CPU run: 1 for the small models (a preset, or the 1M size), whose matrix products
-    are too small to split across cores; ``None`` (torch's default, one per core) from the 5M size up."""
-    return 1 if preset is not None or model_size <= 1 else None
+from sb3_tdmpc_pc2.presets import PRESETS, choose_threads
 
 
 def main(argv: list[str] | None = None) -> float:
@@ -47,7 +40,7 @@ def main(argv: list[str] | None = None) -> float:
         "--threads",
         type=int,
         default=None,
-        help="torch threads (default: 1 for a preset or --model-size 1, else one per core)",
+        help="torch threads (default: the model's num_threads='auto': 1 for a preset or --model-size 1, else torch's)",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
@@ -60,9 +53,8 @@ def main(argv: list[str] | None = None) -> float:
     kwargs: dict[str, Any] = {}  # the algorithm's keywords besides those given below
     if args.model_size is not None or preset is None:
         kwargs["model_size"] = args.model_size or 1
-    threads = args.threads if args.threads is not None else default_threads(kwargs.get("model_size", 1), preset)
-    if threads is not None:
-        th.set_num_threads(threads)
+    if args.threads is not None:
+        choose_threads(args.threads)  # else learn and predict follow num_threads="auto" (presets.torch_threads)
     algo = TDMPCPC2 if args.algo == "tdmpcpc2" else TDMPC2
     model = algo(
         args.env,

@@ -33,7 +33,7 @@ from sb3_tdmpc_pc2.losses import resolve_policy_objective
 from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy
-from sb3_tdmpc_pc2.presets import accepts_preset
+from sb3_tdmpc_pc2.presets import accepts_preset, torch_threads
 from sb3_tdmpc_pc2.progress import BurstProgress
 from sb3_tdmpc_pc2.saving import SavingMixin
 from sb3_tdmpc_pc2.update import UpdateMixin
@@ -104,6 +104,10 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         keywords given explicitly override its values
     :param episodic: ``True``: true terminations do not bootstrap; ``False``: bootstrap through them
         (the reference code, for faithful reproductions)
+    :param num_threads: torch threads within ``learn`` and ``predict`` (restored after each): ``"auto"`` (default)
+        one for a small model (no larger than the 1M size: a preset, ``cpu_small``), unless the user set the count
+        (``torch.set_num_threads``, ``OMP_NUM_THREADS``, a command line's flag), else torch's count as it is; an int:
+        that many; ``None``: torch's count as it is. See :func:`sb3_tdmpc_pc2.presets.torch_threads`
     :param replay_buffer_class: ``PlannerReplayBuffer`` or a subclass
     :param replay_buffer_kwargs: extra keyword arguments of the replay buffer
     :param policy_kwargs: architecture sizes (``latent_dim``, ``mlp_dim``, ``enc_dim``,
@@ -166,6 +170,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         model_size: int = 5,
         preset: str | None = None,  # resolved by @accepts_preset before this body runs
         episodic: bool = True,
+        num_threads: int | str | None = "auto",
         replay_buffer_class: type[PlannerReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -217,7 +222,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         )
         self.enc_lr_scale, self.grad_clip_norm = enc_lr_scale, grad_clip_norm
         self.num_bins, self.vmin, self.vmax, self.model_size = num_bins, vmin, vmax, model_size
-        self.episodic = episodic
+        self.episodic, self.num_threads = episodic, num_threads
         check_hyperparameters(self)
         if self.env is not None:
             transposed = unwrap_vec_wrapper(self.env, VecTransposeImage)  # report the env's own image shape
@@ -474,14 +479,27 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         progress_bar: bool = False,
     ) -> SelfTDMPCPC2:
         self._show_progress_bar = progress_bar  # the pretraining burst shows its own bar
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        with torch_threads(self.policy.size, self.num_threads):
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Plan with MPPI (``TDMPCPolicy.predict``: the state is the planner's warm start) on the threads of
+        ``num_threads``."""
+        with torch_threads(self.policy.size, self.num_threads):
+            return super().predict(observation, state, episode_start, deterministic)
 
     # ------------------------------------------------------------------ saving
     def _excluded_save_params(self) -> list[str]:

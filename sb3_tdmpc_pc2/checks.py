@@ -48,6 +48,7 @@ def _type_error(model: TDMPCPC2) -> str | None:
         *((name, "a float or None", lambda v: v is None or is_float(v)) for name in OPTIONAL_FLOAT_HYPERPARAMETERS),
         ("learning_rate", "a float or a schedule", lambda v: is_float(v) or callable(v)),
         ("episodic", "a bool", lambda v: isinstance(v, (bool, np.bool_))),
+        ("num_threads", "'auto', None or an int", lambda v: v is None or v == "auto" or is_int(v)),
     ]
     for name, expected, fits in kinds:
         value = getattr(model, name)
@@ -95,6 +96,10 @@ def check_hyperparameters(model: TDMPCPC2) -> None:
         (model.buffer_size > model.horizon, f"buffer_size must exceed horizon, got {model.buffer_size}"),
         (model.discount is None or 0 <= model.discount <= 1, f"discount must be in [0, 1], got {model.discount}"),
         (model.pretrain_steps is None or model.pretrain_steps >= 0, "pretrain_steps must be >= 0"),
+        (
+            model.num_threads in ("auto", None) or model.num_threads >= 1,  # type: ignore[operator]  # an int here
+            f"num_threads must be 'auto', None or >= 1, got {model.num_threads!r}",
+        ),
     ]
     for ok, message in checks:
         if not ok:

@@ -4,15 +4,26 @@
 override them (``policy_kwargs`` is merged key by key, and an explicit ``model_size`` replaces the
 preset's architecture sizes). ``PRESETS`` lists them; :func:`get_preset` returns a copy to inspect or
 splat. The same name works in an rl-zoo3 config (``preset: cpu-demo``).
+
+Small models (a preset's, ``cpu_small``'s, the 1M size) run fastest on one torch thread: their matrix products
+are too small to split across cores, and an oversubscribed core stalls every thread. :func:`torch_threads` is the
+rule that ``learn`` and ``predict`` follow (``num_threads="auto"``): one thread for a small model, unless the user
+chose a count (:func:`threads_chosen`), restored afterwards.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import inspect
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
+
+import torch as th
+
+from sb3_tdmpc_pc2.world_model import MODEL_SIZES, ModelSize
 
 #: Architecture sizes that ``policy_kwargs`` may hold (they override ``model_size``).
 ARCHITECTURE_KEYS = ("latent_dim", "mlp_dim", "enc_dim", "num_enc_layers", "num_q", "simnorm_dim")
@@ -76,3 +87,51 @@ def accepts_preset(init: Init) -> Init:
         return init(self, **apply_preset(name, explicit))
 
     return wrapper  # type: ignore[return-value]  # functools.wraps: it stands for init, same signature
+
+
+#: torch's thread count when this package was imported: another count later is one that someone chose.
+_IMPORT_THREADS = th.get_num_threads()
+#: Whether :func:`choose_threads` was called (a command line's ``--threads``/``--num-threads``).
+_chosen = False
+
+
+def small_model(size: ModelSize) -> bool:
+    """Whether a world model is no larger than the 1M size in any dimension (a preset's, ``cpu_small``'s): one
+    torch thread is then faster than several."""
+    one = MODEL_SIZES[1]
+    return all(getattr(size, name) <= getattr(one, name) for name in ("enc_dim", "mlp_dim", "latent_dim"))
+
+
+def choose_threads(n: int) -> None:
+    """Set torch's thread count as the user's choice, which ``learn`` and ``predict`` then keep even where it equals
+    torch's default (the command lines' ``--threads N`` and ``--num-threads N``)."""
+    global _chosen
+    th.set_num_threads(n)
+    _chosen = True
+
+
+def threads_chosen() -> bool:
+    """Whether torch's thread count is the user's: set by :func:`choose_threads`, changed since this package was
+    imported (``torch.set_num_threads``), or given by ``OMP_NUM_THREADS``/``MKL_NUM_THREADS``."""
+    named = any(os.environ.get(name) for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"))
+    return _chosen or named or th.get_num_threads() != _IMPORT_THREADS
+
+
+@contextlib.contextmanager
+def torch_threads(size: ModelSize, num_threads: int | str | None = "auto") -> Iterator[None]:
+    """Run the block (a ``learn``, a ``predict``) on ``num_threads`` torch threads, and restore the count after it.
+
+    :param num_threads: ``"auto"``: 1 for a :func:`small_model` unless :func:`threads_chosen`, else as it is; an
+        int: that many; ``None``: as it is
+    """
+    if num_threads == "auto":
+        num_threads = 1 if small_model(size) and not threads_chosen() else None
+    before = th.get_num_threads()
+    if num_threads is None or num_threads == before:
+        yield
+        return
+    th.set_num_threads(int(num_threads))
+    try:
+        yield
+    finally:
+        th.set_num_threads(before)

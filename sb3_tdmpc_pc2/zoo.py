@@ -8,6 +8,9 @@
   sqlite:///study.db --study-name NAME`` lets several machines share one study); each trial stores the rest
   of the configuration it ran with (the config's fixed keys and the derived ``num_elites``, ``num_pi_trajs``)
   as user attributes, which the "Best trial" report lists beside its params;
+* ``--num-threads N`` on every subcommand (rl-zoo3's ``record_video`` lacks it) is the user's choice of torch
+  threads, which ``learn`` and ``predict`` keep; without it they follow the model's ``num_threads`` (``"auto"``: one
+  thread for a small model, e.g. ``zoo_configs/cpu_small``'s);
 * ``train`` reads ``zoo_configs/{algo}.yml`` unless ``--conf-file`` is given; a variant's config (a top-level
   ``algo:`` and ``base:``, such as ``zoo_configs/cpu_small/bc.yml``) is resolved to its entry for ``--env`` (the
   base's entry with the variant's ``hyperparams:``), which rl-zoo3 reads as a config of its own.
@@ -23,21 +26,24 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import os
 import runpy
 import sys
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+from unittest import mock
 
 import optuna
 
 import envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
 from sb3_tdmpc_pc2.keywords import UnknownKeywordError
+from sb3_tdmpc_pc2.presets import choose_threads
 
 if TYPE_CHECKING:
     from rl_zoo3.exp_manager import ExperimentManager
@@ -80,8 +86,12 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+#: The help of ``--num-threads``, rl-zoo3's own words for train and enjoy.
+NUM_THREADS_HELP = "Number of threads for PyTorch (-1 to use default)"
+
+
 def pop_num_threads(args: Sequence[str]) -> tuple[list[str], int | None]:
-    """``args`` without ``--num-threads N`` (which rl-zoo3's record_video lacks), and N."""
+    """``args`` without ``--num-threads N``, and N (``None`` when not given)."""
     parser = argparse.ArgumentParser(add_help=False)
     parser.add_argument("--num-threads", type=int, default=None)
     known, rest = parser.parse_known_args(list(args))
@@ -277,14 +287,14 @@ def main(argv: Sequence[str] | None = None) -> None:
             print("No display: running without rendering (--no-render); record_video saves videos instead.")
             args = [*args, "--no-render"]
     else:  # rl-zoo3's record_video is a script without a function, and has no --num-threads
-        args, num_threads = pop_num_threads(args)
-        if num_threads is not None and num_threads > 0:
-            import torch as th
-
-            th.set_num_threads(num_threads)
 
         def run() -> None:
-            runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+            with _with_num_threads():
+                runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+
+    num_threads = pop_num_threads(args)[1]
+    if num_threads is not None and num_threads > 0:
+        choose_threads(num_threads)  # rl-zoo3 sets it too (not record_video's): as the user's, even at torch's default
 
     saved_argv = sys.argv
     sys.argv = [f"{Path(sys.argv[0]).name} {script}", *args]
@@ -295,6 +305,22 @@ def main(argv: Sequence[str] | None = None) -> None:
     finally:
         sys.argv = saved_argv
         resolved.cleanup()
+
+
+@contextlib.contextmanager
+def _with_num_threads() -> Iterator[None]:
+    """Within the block, an ``argparse`` parser gains ``--num-threads`` as it parses (rl-zoo3's ``record_video``
+    script builds its parser inside ``if __name__ == "__main__"``, where nothing else reaches it), so its
+    ``--help`` lists the flag that :func:`main` reads."""
+    parse_args = argparse.ArgumentParser.parse_args
+
+    def with_flag(self: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> Any:
+        with contextlib.suppress(argparse.ArgumentError):  # it has one already
+            self.add_argument("--num-threads", help=NUM_THREADS_HELP, default=-1, type=int)
+        return parse_args(self, *args, **kwargs)
+
+    with mock.patch.object(argparse.ArgumentParser, "parse_args", with_flag):
+        yield
 
 
 def _hyperparameter_sources(args: Sequence[str]) -> str:

@@ -174,3 +174,132 @@ def test_a_variant_config_trains_through_the_zoo_as_zoo_md_shows(tmp_path):
     assert config["policy_objective"] == "bc" and config["scale_threshold"] == 2.0  # the base's entry, resolved
     with pytest.raises(SystemExit, match=r"bc\.yml is a variant of algo tdmpcpc2: pass --algo tdmpcpc2"):
         main(["train", "--algo", "tdmpc2", f"--conf-file={variant}", *common])
+
+
+class _Threads:
+    """Records torch's thread count at every step of ``learn`` (a callback) and in every ``predict``."""
+
+    def __init__(self, model):
+        import torch as th
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        self.learn, self.predict = [], []
+        seen = self.learn
+
+        class Record(BaseCallback):
+            def _on_step(self) -> bool:
+                seen.append(th.get_num_threads())
+                return True
+
+        self.callback = Record()
+        predict = model.policy.predict
+
+        def recording_predict(*args, **kwargs):
+            self.predict.append(th.get_num_threads())
+            return predict(*args, **kwargs)
+
+        model.policy.predict = recording_predict
+
+
+@pytest.fixture
+def torch_default_threads(monkeypatch):
+    """``torch_default_threads(n)``: as if torch had started with ``n`` threads (one per core) and nobody had set them
+    since; the tests' own count (1, set by conftest) is restored after."""
+    import torch as th
+
+    import sb3_tdmpc_pc2.presets as presets
+
+    before = th.get_num_threads()
+
+    def make(n):
+        monkeypatch.setattr(presets, "_IMPORT_THREADS", n)
+        th.set_num_threads(n)
+
+    yield make
+    th.set_num_threads(before)
+
+
+def _learn_and_predict(model, steps=5):
+    import numpy as np
+
+    threads = _Threads(model)
+    with pytest.warns(UserWarning, match="within the seed phase"):
+        model.learn(steps, callback=threads.callback)
+    model.predict(np.zeros(3, dtype=np.float32))
+    return threads
+
+
+def test_small_models_learn_and_predict_on_one_thread_and_restore_torchs_count(torch_default_threads, tiny_kwargs):
+    import torch as th
+
+    torch_default_threads(2)
+    for model in (
+        TDMPCPC2("Pendulum-v1", **tiny_kwargs),  # explicit small sizes
+        TDMPCPC2("Pendulum-v1", preset="cpu-demo", learning_starts=100),
+        TDMPCPC2("Pendulum-v1", model_size=1, learning_starts=100),
+        TDMPCPC2("Pendulum-v1", learning_starts=100, policy_kwargs=dict(latent_dim=64, mlp_dim=128, enc_dim=128)),
+    ):
+        threads = _learn_and_predict(model)
+        assert set(threads.learn) == {1} and threads.predict == [1]
+        assert th.get_num_threads() == 2  # restored after each
+    threads = _learn_and_predict(TDMPCPC2("Pendulum-v1", learning_starts=100))  # the 5M default: torch's own count
+    assert set(threads.learn) == {2} and threads.predict == [2]
+
+
+def test_a_thread_count_the_user_chose_is_kept(torch_default_threads, tiny_kwargs, monkeypatch):
+    import torch as th
+
+    import sb3_tdmpc_pc2.presets as presets
+
+    torch_default_threads(1)
+    th.set_num_threads(2)  # torch.set_num_threads by the user, after the import
+    threads = _learn_and_predict(TDMPCPC2("Pendulum-v1", **tiny_kwargs))
+    assert set(threads.learn) == {2} and threads.predict == [2]
+
+    torch_default_threads(2)
+    threads = _learn_and_predict(TDMPCPC2("Pendulum-v1", num_threads=2, **tiny_kwargs))  # the explicit option
+    assert set(threads.learn) == {2} and threads.predict == [2]
+    threads = _learn_and_predict(TDMPCPC2("Pendulum-v1", num_threads=None, **tiny_kwargs))  # torch's, as it is
+    assert set(threads.learn) == {2} and threads.predict == [2]
+    monkeypatch.setattr(presets, "_chosen", False)
+    presets.choose_threads(2)  # the command lines' --threads / --num-threads, equal to torch's default here
+    assert presets._chosen and th.get_num_threads() == 2
+    threads = _learn_and_predict(TDMPCPC2("Pendulum-v1", **tiny_kwargs))
+    assert set(threads.learn) == {2} and threads.predict == [2]
+    monkeypatch.setattr(presets, "_chosen", False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    threads = _learn_and_predict(TDMPCPC2("Pendulum-v1", **tiny_kwargs))
+    assert set(threads.learn) == {2} and threads.predict == [2]
+
+    with pytest.raises(ValueError, match=r"num_threads must be 'auto', None or >= 1, got 0"):
+        TDMPCPC2("Pendulum-v1", num_threads=0)
+
+
+def test_record_video_help_lists_num_threads(capsys):
+    pytest.importorskip("rl_zoo3")
+    from sb3_tdmpc_pc2.zoo import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["record_video", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "--num-threads NUM_THREADS" in out and "--n-timesteps" in out  # ours beside rl-zoo3's own flags
+
+
+def test_every_zoo_subcommand_takes_num_threads_as_the_users_choice(tmp_path, torch_default_threads, monkeypatch):
+    pytest.importorskip("rl_zoo3")
+    import torch as th
+
+    import sb3_tdmpc_pc2.presets as presets
+    from sb3_tdmpc_pc2.zoo import main
+
+    torch_default_threads(2)
+    seen = []
+    monkeypatch.setattr(presets, "_chosen", False)
+    monkeypatch.setattr(TDMPCPC2, "learn", lambda self, *a, **k: seen.append(presets.threads_chosen()) or self)
+    env, logs = "cartpole-balance", tmp_path / "logs"
+    common = ["--algo", "tdmpcpc2", "--env", env, "-f", str(logs), "--seed", "0"]
+    main(["train", *common, "-n", "10", "--eval-freq", "-1", "--verbose", "0", "--hyperparams", *ZOO_TINY])
+    assert seen == [False] and th.get_num_threads() == 2  # no --num-threads: the model's rule decides
+    main(["train", *common, "-n", "10", "--eval-freq", "-1", "--num-threads", "2", "--hyperparams", *ZOO_TINY])
+    assert seen == [False, True]  # --num-threads 2, though torch's default is 2 too
