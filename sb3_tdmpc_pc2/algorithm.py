@@ -32,7 +32,7 @@ from sb3_tdmpc_pc2.keywords import checks_keywords
 from sb3_tdmpc_pc2.losses import resolve_policy_objective
 from sb3_tdmpc_pc2.math import episode_discount
 from sb3_tdmpc_pc2.planner import PlannerConfig
-from sb3_tdmpc_pc2.policy import TDMPCPolicy
+from sb3_tdmpc_pc2.policy import TDMPCPolicy, import_inductor_dependencies_quietly
 from sb3_tdmpc_pc2.presets import accepts_preset, torch_threads
 from sb3_tdmpc_pc2.progress import BurstProgress
 from sb3_tdmpc_pc2.saving import SavingMixin
@@ -291,6 +291,11 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         self._convert_train_freq()
         self._pretrained = False
         self._reset_rollout_state()
+
+    def _use_compiled(self, enabled: bool) -> None:
+        if enabled:  # before torch.compile imports them with torch's DeprecationWarnings
+            import_inductor_dependencies_quietly()
+        super()._use_compiled(enabled)
 
     def _reset_rollout_state(self) -> None:
         self._warm_start: th.Tensor | None = None

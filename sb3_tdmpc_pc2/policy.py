@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import importlib
+import sys
+import warnings
 from collections.abc import Callable, Iterator
 from typing import Any, ClassVar, NamedTuple, cast
 
@@ -25,6 +28,23 @@ class Act(NamedTuple):
     mean: th.Tensor  #: behaviour mean mu (the planner's mu_plan), (n_envs, action_dim)
     std: th.Tensor  #: behaviour std sigma, (n_envs, action_dim)
     warm_start: th.Tensor  #: the planner's mean over the horizon, (n_envs, horizon, action_dim)
+
+
+def import_inductor_dependencies_quietly() -> None:
+    """Import ``torch.utils.mkldnn`` with torch's own ``torch.jit.script_method`` DeprecationWarning filtered.
+
+    ``torch.compile``'s Inductor imports it at the first compile (``torch._inductor.fx_passes.pre_grad`` imports
+    ``torch.fx.experimental.optimization``, which imports it), and its class bodies call the deprecated decorator 14
+    times: warnings about torch's code, not the user's, in every compiled run (a zoo run of a ``cpu_small``
+    config). The filter holds for this import only; once imported, the module is not run again.
+    """
+    if "torch.utils.mkldnn" in sys.modules:
+        return
+    with warnings.catch_warnings():
+        warnings.filterwarnings(
+            "ignore", message=r"`torch\.jit\.script_method` is (deprecated|not supported)", category=DeprecationWarning
+        )
+        importlib.import_module("torch.utils.mkldnn")
 
 
 def _adam_kwargs(device: th.device) -> dict[str, Any]:
@@ -280,6 +300,8 @@ class TDMPCPolicy(BasePolicy):
 
     def use_compiled(self, enabled: bool) -> None:
         """Plan with the compiled MPPI step (``torch.compile``, eager fallback) or the eager one."""
+        if enabled:
+            import_inductor_dependencies_quietly()
         self._plan_fn = maybe_compile(planned_action, enabled, self.device, guard_key=_plan_guard_key)
 
     @contextlib.contextmanager

@@ -303,3 +303,31 @@ def test_every_zoo_subcommand_takes_num_threads_as_the_users_choice(tmp_path, to
     assert seen == [False] and th.get_num_threads() == 2  # no --num-threads: the model's rule decides
     main(["train", *common, "-n", "10", "--eval-freq", "-1", "--num-threads", "2", "--hyperparams", *ZOO_TINY])
     assert seen == [False, True]  # --num-threads 2, though torch's default is 2 too
+
+
+def test_a_compiled_cpu_small_model_imports_inductor_without_script_method_warnings():
+    """Inductor's first compile imports torch.utils.mkldnn (through torch.fx.experimental.optimization), whose class
+    bodies call the deprecated torch.jit.script_method: 14 DeprecationWarnings in every zoo run of a cpu_small
+    config (compile=True). A fresh process, as a zoo run is."""
+    script = """
+import warnings
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    from sb3_tdmpc_pc2.zoo import register
+    register()
+    from sb3_tdmpc_pc2 import TDMPCPC2
+    TDMPCPC2("Pendulum-v1", preset="cpu-demo", policy_kwargs=dict(compile=True))  # as cpu_small's entries
+    import torch._inductor.fx_passes.pre_grad  # what torch.compile's Inductor imports as it compiles
+    import torch.utils.mkldnn
+print(sum("script_method" in str(w.message) for w in caught), "script_method warnings")
+import importlib
+with warnings.catch_warnings(record=True) as again:
+    warnings.simplefilter("always")
+    importlib.reload(torch.utils.mkldnn)  # the filter was scoped to our import: torch's own warning still works
+print(sum("script_method" in str(w.message) for w in again), "after a reload")
+"""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines()[-2:] == ["0 script_method warnings", "14 after a reload"]
