@@ -51,13 +51,17 @@ if TYPE_CHECKING:
     Objective = Callable[[ExperimentManager, optuna.Trial], float]
 
 
+#: Where a (non-editable) ``pip install`` puts ``zoo_configs/``, under its prefix (setup.cfg's ``data_files``).
+INSTALLED_CONFIGS = Path("share", "sb3_tdmpc_pc2", "zoo_configs")
+
+
 def _config_dir() -> Path:
-    """``SB3_TDMPC_ZOO_CONFIGS`` if set, else the checkout's ``zoo_configs/``, else the copy that
-    ``pip install`` puts under ``<prefix>/share/sb3_tdmpc_pc2/zoo_configs``."""
+    """``SB3_TDMPC_ZOO_CONFIGS`` if set, else the checkout's ``zoo_configs/`` (an editable install), else the copy
+    that ``pip install`` puts under ``<prefix>/share/sb3_tdmpc_pc2/zoo_configs``."""
     if "SB3_TDMPC_ZOO_CONFIGS" in os.environ:
         return Path(os.environ["SB3_TDMPC_ZOO_CONFIGS"])
     checkout = Path(__file__).resolve().parent.parent / "zoo_configs"
-    installed = Path(sys.prefix) / "share" / "sb3_tdmpc_pc2" / "zoo_configs"
+    installed = Path(sys.prefix) / INSTALLED_CONFIGS
     return checkout if checkout.is_dir() or not installed.is_dir() else installed
 
 
