@@ -6,8 +6,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-import pytest
-
 from sb3_tdmpc_pc2.zoo import INSTALLED_CONFIGS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,8 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ["setup.cfg", "pyproject.toml", "README.md", "sb3_tdmpc_pc2", "envs", "zoo_configs"]
 
 
-@pytest.mark.slow
 def test_the_wheel_holds_every_zoo_config(tmp_path):
+    """About 2-6 s (a pip wheel of a copy of the sources, no dependencies, no build isolation)."""
     source = tmp_path / "src"
     source.mkdir()
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build", "*.pyc")
