@@ -34,6 +34,7 @@ from sb3_tdmpc_pc2.benchmarks.machine import machine_description, peak_rss_mb
 from sb3_tdmpc_pc2.benchmarks.probes import PROBE_SHAPES, MatmulProbe
 from sb3_tdmpc_pc2.benchmarks.report import _json_safe, write_markdown
 from sb3_tdmpc_pc2.benchmarks.synthetic import BUFFER_LIMIT_BYTES, _dims, buffer_bytes_per_step
+from sb3_tdmpc_pc2.presets import choose_threads
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -125,7 +126,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     device = th.device(args.device)
     keep_freed_memory()  # as learn() does
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    th.set_num_threads(args.threads or cores)
+    choose_threads(args.threads or cores)  # the models keep it (learn's one-thread default is not applied)
     th.manual_seed(0)
     load_before = os.getloadavg()
     probe = MatmulProbe(device)
@@ -275,7 +276,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     if args.compile_time_child or args.memory_child:  # a measurement in a fresh process
-        th.set_num_threads(args.threads or 1)
+        choose_threads(args.threads or 1)
         child = (
             _compile_time_child(args.compile_time_child)
             if args.compile_time_child

@@ -86,7 +86,6 @@ def run(spec: RunSpec) -> None:
     info: dict[str, Any] = json.loads(info_path.read_text()) if info_path.exists() else {"attempts": [], "done": False}
     if info["done"]:
         return
-    import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
@@ -95,9 +94,10 @@ def run(spec: RunSpec) -> None:
     from stable_baselines3.common.vec_env import VecNormalize, sync_envs_normalization
 
     from sb3_tdmpc_pc2.callbacks import ValueBiasCallback
+    from sb3_tdmpc_pc2.presets import choose_threads
     from sb3_tdmpc_pc2.zoo import register
 
-    th.set_num_threads(spec.threads)
+    choose_threads(spec.threads)  # --threads is the user's choice: learn keeps it, even at torch's default
     register()
     from rl_zoo3.utils import ALGOS
 
