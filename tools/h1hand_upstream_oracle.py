@@ -1,4 +1,4 @@
-"""Upstream HumanoidBench's side of :mod:`tools.measure_h1hand_divergence`: its ``h1hand-run-v0`` from
+"""Upstream HumanoidBench's side of :mod:`tools.measure_h1hand_divergence`: its ``h1hand-<task>-v0`` from
 ``reset(seed=s)`` under the measured action sequences.
 
 It imports nothing from this project (only numpy, mujoco and gymnasium), so it also runs in a separate
@@ -8,9 +8,9 @@ virtualenv with upstream's own pinned requirements, as a script::
     UPSTREAM_VENV/bin/pip install mujoco==3.1.6 gymnasium==0.29.1 dm_control==1.0.20 imageio==2.34.2 "numpy<2"
     UPSTREAM_VENV/bin/python tools/h1hand_upstream_oracle.py --upstream-path DIR REQUEST.json RESULT.npz
 
-``REQUEST.json`` holds ``{"seeds": [...], "keyframe": [61 actions], "chaos": bool}``; ``RESULT.npz`` the arrays
-of :func:`upstream_side`. :mod:`tools.measure_h1hand_divergence` writes the request and reads the result
-(``--upstream-python``), or calls :func:`upstream_side` in its own process.
+``REQUEST.json`` holds ``{"task": ..., "seeds": [...], "keyframe": [61 actions], "chaos": bool, "steps": int}``,
+``RESULT.npz`` the arrays of :func:`upstream_side`. :mod:`tools.measure_h1hand_divergence` writes the request and
+reads the result (``--upstream-python``), or calls :func:`upstream_side` in its own process.
 """
 
 from __future__ import annotations
@@ -27,42 +27,45 @@ from typing import Any
 import mujoco
 import numpy as np
 
-TASK = "run"
 MAX_STEPS = 1000  # the episode length
 DIVERGENCE_STEP = 50
 CHAOS = 1e-9  # the chaos floor's move of every qpos entry after the reset
 POLICIES = ("zero", "keyframe hold", "random ±0.1", "random ±1")
 
 
-def actions(policy: str, seed: int, keyframe: np.ndarray) -> np.ndarray:
-    """The ``(MAX_STEPS, nu)`` float32 action sequence of ``policy`` for ``seed`` (the same on both sides)."""
+def actions(policy: str, seed: int, keyframe: np.ndarray, steps: int = MAX_STEPS) -> np.ndarray:
+    """The ``(steps, nu)`` float32 action sequence of ``policy`` for ``seed`` (the same on both sides; the random
+    ones are the first rows of ``default_rng(seed).uniform(-a, a, (1000, nu))``)."""
     if policy == "zero":
-        return np.zeros((MAX_STEPS, keyframe.size), np.float32)
+        return np.zeros((steps, keyframe.size), np.float32)
     if policy == "keyframe hold":
-        return np.tile(keyframe.astype(np.float32), (MAX_STEPS, 1))
+        return np.tile(keyframe.astype(np.float32), (steps, 1))
     scale = float(policy.removeprefix("random ±"))
-    return np.random.default_rng(seed).uniform(-scale, scale, (MAX_STEPS, keyframe.size)).astype(np.float32)
+    return np.random.default_rng(seed).uniform(-scale, scale, (steps, keyframe.size)).astype(np.float32)
 
 
 def rollout(env: Any, sequence: np.ndarray) -> tuple[int, np.ndarray]:
     """Step ``env`` (already reset) until it terminates and for at least :data:`DIVERGENCE_STEP` steps.
 
-    Returns the termination step (``MAX_STEPS`` if it did not terminate) and ``qpos`` after
+    Returns the termination step (0 if it did not terminate within the sequence) and ``qpos`` after
     :data:`DIVERGENCE_STEP` steps."""
-    termination, qpos = MAX_STEPS, env.data.qpos.copy()
+    termination, qpos = 0, env.data.qpos.copy()
     for step, action in enumerate(sequence, start=1):
         terminated = env.step(action)[2]
         if step == DIVERGENCE_STEP:
             qpos = env.data.qpos.copy()
-        if terminated and termination == MAX_STEPS:
+        if terminated and not termination:
             termination = step
-        if termination < MAX_STEPS and step >= DIVERGENCE_STEP:
+        if termination and step >= DIVERGENCE_STEP:
             break
     return termination, qpos
 
 
-def upstream_side(env: Any, seeds: list[int], keyframe: np.ndarray, chaos: bool) -> dict[str, np.ndarray]:
-    """Upstream's runs (``env`` is its unwrapped ``h1hand-run-v0``), as arrays over ``seeds``:
+def upstream_side(
+    env: Any, seeds: list[int], keyframe: np.ndarray, chaos: bool, steps: int = MAX_STEPS
+) -> dict[str, np.ndarray]:
+    """Upstream's runs (``env`` is its unwrapped ``h1hand-<task>-v0``), as arrays over ``seeds``, each from
+    ``reset(seed=s)`` with numpy's global generator seeded ``s`` first (upstream's sit_hard and reach draw from it):
 
     ``reset_qpos``/``reset_qvel`` (the state after ``reset(seed=s)``), ``zero_step_qpos`` (after one zero-action
     step from it) and, for the ``k``-th of :data:`POLICIES`, ``termination_k``, ``qpos50_k`` and (if ``chaos``)
@@ -70,7 +73,7 @@ def upstream_side(env: Any, seeds: list[int], keyframe: np.ndarray, chaos: bool)
     out: dict[str, list[Any]] = {"reset_qpos": [], "reset_qvel": [], "zero_step_qpos": []}
     zero = np.zeros(env.model.nu, np.float32)
     for seed in seeds:
-        env.reset(seed=seed)
+        _reset(env, seed)
         out["reset_qpos"].append(env.data.qpos.copy())
         out["reset_qvel"].append(env.data.qvel.copy())
         env.step(zero)
@@ -79,17 +82,22 @@ def upstream_side(env: Any, seeds: list[int], keyframe: np.ndarray, chaos: bool)
         for key in (f"termination_{k}", f"qpos50_{k}", f"chaos_{k}"):
             out[key] = []
         for seed in seeds:
-            sequence = actions(policy, seed, keyframe)
-            env.reset(seed=seed)
+            sequence = actions(policy, seed, keyframe, steps)
+            _reset(env, seed)
             termination, qpos = rollout(env, sequence)
             out[f"termination_{k}"].append(termination)
             out[f"qpos50_{k}"].append(qpos)
             if chaos:
-                env.reset(seed=seed)
+                _reset(env, seed)
                 env.data.qpos[:] += CHAOS
                 mujoco.mj_forward(env.model, env.data)
                 out[f"chaos_{k}"].append(rollout(env, sequence)[0])
     return {key: np.array(values) for key, values in out.items()}
+
+
+def _reset(env: Any, seed: int) -> None:
+    np.random.seed(seed)  # noqa: NPY002  (upstream's own draws, for sit_hard and reach)
+    env.reset(seed=seed)
 
 
 def import_standalone(path: Path) -> None:
@@ -118,8 +126,8 @@ def main() -> None:
     import gymnasium as gym
 
     request = json.loads(args.request.read_text())
-    env = gym.make(f"h1hand-{TASK}-v0", render_mode=None).unwrapped
-    arrays = upstream_side(env, request["seeds"], np.asarray(request["keyframe"]), request["chaos"])
+    env = gym.make(f"h1hand-{request['task']}-v0", render_mode=None).unwrapped
+    arrays = upstream_side(env, request["seeds"], np.asarray(request["keyframe"]), request["chaos"], request["steps"])
     arrays["mujoco_version"] = np.array(mujoco.__version__)
     np.savez(args.result, **arrays)  # type: ignore[arg-type]
 
