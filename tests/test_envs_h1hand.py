@@ -210,9 +210,10 @@ def test_zero_action_falls_at_about_70_steps(run_env):
     assert all(e is not None and 49 <= e <= 91 for e in ends), ends
 
 
-def test_random_actions_fall_within_30_to_100_steps(run_env):
+def test_random_actions_fall_within_20_to_160_steps(run_env):
+    """Upstream, seeds 0-2: steps 115, 145, 47 on MuJoCo 4.0.1; 67, 111, 49 on its pinned 3.1.6."""
     ends = [_episode(run_env, lambda rng: rng.uniform(-1, 1, 61).astype(np.float32), s)[0] for s in range(3)]
-    assert all(e is not None and 21 <= e <= 130 for e in ends), ends
+    assert all(e is not None and 21 <= e <= 160 for e in ends), ends
 
 
 # --- rewards against hand computations ------------------------------------------------------------------------
