@@ -326,7 +326,8 @@ def _forward_to_env(wrapper: Any, name: str) -> Any:
 def _plain(cfg: Any) -> dict[str, Any]:
     from omegaconf import OmegaConf
 
-    return OmegaConf.to_container(cfg, resolve=False, throw_on_missing=False)  # type: ignore[return-value]
+    container: Any = OmegaConf.to_container(cfg, resolve=False, throw_on_missing=False)  # typed only with the extra
+    return container
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
