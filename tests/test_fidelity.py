@@ -48,8 +48,8 @@ def test_publish_writes_one_table_the_figure_and_the_verdicts(tmp_path):
     assert set(table["algo"]) == {"tdmpcpc2", "tdmpc2", "reference_tdmpcpc2", "reference_tdmpc2"}
     assert len(table) == 3 * 2 + 3 * 2 + 2 * 2 + 2
     assert (tmp_path / "out" / "learning_curves.png").stat().st_size > 0
-    assert "| TD-M(PC)² | 25000 | agree | 3 against 2 seeds |" in page
-    assert "| TD-MPC2 | 25000 | **differ** | 3 against 2 seeds |" in page
+    assert "| TD-M(PC)² | 25000 | agree (provisional: fewer than 3 seeds) | 3 against 2 seeds |" in page
+    assert "| TD-MPC2 | 25000 | **differ** (provisional: fewer than 3 seeds) | 3 against 2 seeds |" in page
     assert "| TD-MPC2 | 50000 | not yet measurable | 3 against 0 seeds |" in page
     assert "| 25000 | `tdmpcpc2` | 3 | 100.0, 120.0, 140.0 | 120.0 [" in page
 

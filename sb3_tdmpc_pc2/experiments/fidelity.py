@@ -12,7 +12,8 @@ with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``), and writes i
 * ``results.md``: at each ``--steps``, per arm, the seeds that reached it, their returns, the mean and the IQM
   with 95 % stratified-bootstrap CIs (rliable, seeded), π's return and the value bias; and per algorithm the
   verdict of the issue's test: the two loops agree at a step when the 95 % CIs of their mean returns overlap,
-  or our mean lies inside the reference's seed range.
+  or our mean lies inside the reference's seed range; with fewer than 3 seeds in either arm the verdict is
+  marked provisional.
 
 A run that has not reached a step is left out there (the table says how many seeds each row holds).
 """
@@ -32,6 +33,8 @@ from sb3_tdmpc_pc2.experiments.statistics import interval_estimates
 #: our algorithm -> the reference's label of the same algorithm (:data:`reference_loop.ALGO_LABELS`)
 PAIRS = {"tdmpcpc2": "reference_tdmpcpc2", "tdmpc2": "reference_tdmpc2"}
 TITLES = {"tdmpcpc2": "TD-M(PC)²", "tdmpc2": "TD-MPC2"}
+#: seeds per arm below which a verdict is marked provisional (the issue asks for 3 of each)
+MIN_SEEDS = 3
 
 
 def load_tables(paths: Sequence[Path]) -> Any:
@@ -124,7 +127,10 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
                 )
             verdict = agree(summaries[ours_algo], summaries[reference_algo])
             word = {True: "agree", False: "**differ**", None: "not yet measurable"}[verdict]
-            seeds = f"{len(summaries[ours_algo]['seeds'])} against {len(summaries[reference_algo]['seeds'])} seeds"
+            counts = len(summaries[ours_algo]["seeds"]), len(summaries[reference_algo]["seeds"])
+            if verdict is not None and min(counts) < MIN_SEEDS:
+                word += f" (provisional: fewer than {MIN_SEEDS} seeds)"
+            seeds = f"{counts[0]} against {counts[1]} seeds"
             verdicts.append(f"| {TITLES[ours_algo]} | {step} | {word} | {seeds} |")
     lines += [
         "",
