@@ -210,6 +210,10 @@ def torch_default_threads(monkeypatch):
     import sb3_tdmpc_pc2.presets as presets
 
     before = th.get_num_threads()
+    # Nobody chose a count yet: not an earlier test of this process (choose_threads), not the environment.
+    monkeypatch.setattr(presets, "_chosen", False)
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
 
     def make(n):
         monkeypatch.setattr(presets, "_IMPORT_THREADS", n)

@@ -244,6 +244,8 @@ def test_compile_auto_compiles_long_learn_calls_on_cpu_only(monkeypatch):
 
     monkeypatch.setattr(update_module, "maybe_compile", fake_compile)
     monkeypatch.setattr(policy_module, "maybe_compile", fake_compile)
+    # a cold Inductor cache, whatever earlier tests of this run compiled (they mark configurations warm)
+    monkeypatch.setattr(update_module, "cache_is_warm", lambda signature: False)
     model = TDMPCPC2("Pendulum-v1", preset="cpu-demo", learning_starts=100)
     assert model.policy.compile == "auto" and not model._compiled  # eager until a long enough learn
     model._setup_learn(100 + update_module.AUTO_COMPILE_MIN_STEPS - 1)
