@@ -62,3 +62,28 @@ def test_a_run_given_twice_is_refused(tmp_path):
     pd.DataFrame({"step": [1], "reward": [2]}).to_csv(bad, index=False)
     with pytest.raises(ValueError, match="not an evaluations.csv"):
         fidelity.load_tables([bad])
+
+
+def test_notes_are_appended_and_kept_when_the_page_is_republished(tmp_path):
+    paths = [_table(tmp_path, "ours", "tdmpcpc2", [100.0]), _table(tmp_path, "ref", "reference_tdmpcpc2", [110.0])]
+    notes = tmp_path / "notes.md"
+    notes.write_text("## How these runs were made\n\nWall time: 9.6 min.\n")
+    for _ in range(2):  # publishing again rewrites the table and keeps the notes, once
+        fidelity.main(
+            [
+                "--env",
+                "quadruped-walk",
+                "--evaluations",
+                *map(str, paths),
+                "--out",
+                str(tmp_path / "out"),
+                "--notes",
+                str(notes),
+                "--bootstrap-reps",
+                "50",
+            ]
+        )
+    page = (tmp_path / "out" / "results.md").read_text()
+    assert page.count("## How these runs were made") == 1
+    assert page.endswith("Wall time: 9.6 min.\n")
+    assert page.index("Verdict") < page.index("## How these runs were made")

@@ -13,7 +13,8 @@ with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``), and writes i
   with 95 % stratified-bootstrap CIs (rliable, seeded), π's return and the value bias; and per algorithm the
   verdict of the issue's test: the two loops agree at a step when the 95 % CIs of their mean returns overlap,
   or our mean lies inside the reference's seed range; with fewer than 3 seeds in either arm the verdict is
-  marked provisional.
+  marked provisional; then, with ``--notes FILE``, that file's text (how the runs were made: commands,
+  configuration, wall times), so a republished page keeps it.
 
 A run that has not reached a step is left out there (the table says how many seeds each row holds).
 """
@@ -172,14 +173,22 @@ def plot(path: Path, env: str, table: Any) -> None:
     plt.close(fig)
 
 
-def publish(env: str, paths: Sequence[Path], out: Path, steps: Sequence[int], reps: int = 2000) -> str:
-    """Write ``evaluations.csv``, ``learning_curves.png`` and ``results.md`` into ``out``; return the page."""
+def publish(
+    env: str, paths: Sequence[Path], out: Path, steps: Sequence[int], reps: int = 2000, notes: Path | None = None
+) -> str:
+    """Write ``evaluations.csv``, ``learning_curves.png`` and ``results.md`` into ``out``; return the page.
+
+    :param notes: a Markdown file appended to the page (how the runs were made)
+    """
+    appendix = notes.read_text() if notes is not None else None
     table = load_tables(paths)
     out.mkdir(parents=True, exist_ok=True)
     text = table.to_csv(index=False, float_format="%.8g")
     write_atomically(out / "evaluations.csv", lambda file: file.write(text.encode()))
     plot(out / "learning_curves.png", env, table)
     page = markdown(env, table, steps, reps)
+    if appendix is not None:
+        page += "\n" + appendix.rstrip("\n") + "\n"
     write_atomically(out / "results.md", lambda file: file.write(page.encode()))
     return page
 
@@ -195,12 +204,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, required=True, help="folder for the table, figure and results.md")
     parser.add_argument("--steps", type=int, nargs="+", default=[25000, 50000], help="steps to compare at")
     parser.add_argument("--bootstrap-reps", type=int, default=2000)
+    parser.add_argument(
+        "--notes",
+        type=Path,
+        help="a Markdown file appended to results.md: how the runs were made (kept on republishing)",
+    )
     return parser.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
-    page = publish(args.env, args.evaluations, args.out, args.steps, args.bootstrap_reps)
+    page = publish(args.env, args.evaluations, args.out, args.steps, args.bootstrap_reps, args.notes)
     print(page)
     return page
 
