@@ -101,7 +101,7 @@ class OurAgent:
         self.policy.set_training_mode(True)
         stats = self.algorithm._update(int(obs.shape[1]))
         self.policy.set_training_mode(False)
-        return {key: float(value) for key, value in stats.items()}
+        return {key: float(value.detach()) for key, value in stats.items()}
 
 
 def build_model(env: str, algo: str, seed: int, conf_dir: Path) -> Any:
