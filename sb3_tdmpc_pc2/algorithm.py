@@ -405,7 +405,8 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         and resume at the usual rate without a burst. Logged once per wait.
         """
         needed = self.horizon + -(-batch_size // self.n_envs)
-        stored = self.replay_buffer.size()
+        buffer = self.replay_buffer
+        stored = buffer.sampleable_size() if hasattr(buffer, "sampleable_size") else buffer.size()
         if stored >= needed:
             self._announced_wait = False
             return True

@@ -43,6 +43,9 @@ class PlannerReplayBuffer(ReplayBuffer):
     time-limit truncation does; ``episodic=False`` marks nothing as terminated, i.e. bootstraps
     through terminations as the reference code and the paper's runs did.
 
+    With ``finished_episodes_only=True`` only windows of finished episodes are sampled: an env's running
+    episode joins the sample when it ends, as in the reference code, whose buffer receives whole episodes.
+
     :param buffer_size: maximum number of transitions (over all envs)
     :param observation_space: a flat ``Box`` observation space
     :param action_space: a ``Box`` action space
@@ -50,6 +53,7 @@ class PlannerReplayBuffer(ReplayBuffer):
     :param n_envs: number of parallel environments
     :param horizon: planning horizon ``H``; windows hold ``H + 1`` observations
     :param episodic: whether true terminations stop bootstrapping
+    :param finished_episodes_only: sample only from episodes that have ended (the reference's buffer)
     """
 
     observations: np.ndarray
@@ -69,6 +73,7 @@ class PlannerReplayBuffer(ReplayBuffer):
         n_envs: int = 1,
         horizon: int = 3,
         episodic: bool = True,
+        finished_episodes_only: bool = False,
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
     ) -> None:
@@ -86,6 +91,7 @@ class PlannerReplayBuffer(ReplayBuffer):
         self.buffer_size = max(buffer_size // n_envs, horizon + 1)
         self.horizon = horizon
         self.episodic = episodic
+        self.finished_episodes_only = finished_episodes_only
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
         rows, obs_dim = (self.buffer_size, n_envs), observation_space.shape[0]
@@ -98,6 +104,12 @@ class PlannerReplayBuffer(ReplayBuffer):
         self.timeouts = np.zeros(rows, dtype=bool)
         #: final observation of the episode that ended at (row, env)
         self.final_observations: dict[tuple[int, int], np.ndarray] = {}
+        self._reset_episode_ends()
+
+    def _reset_episode_ends(self) -> None:
+        #: rows written since the buffer was created or reset, and, per env, that count when its last episode ended
+        self.rows_written = 0
+        self.episode_end_rows = [0] * self.n_envs
 
     @property
     def nbytes(self) -> int:
@@ -162,8 +174,11 @@ class PlannerReplayBuffer(ReplayBuffer):
         self.dones[pos] = done
         if self.handle_timeout_termination:
             self.timeouts[pos] = [info.get("TimeLimit.truncated", False) for info in infos]
+        self.rows_written = getattr(self, "rows_written", 0) + 1
         for done_env in np.flatnonzero(done):
             self.final_observations[(pos, int(done_env))] = next_obs[done_env].copy()
+            if hasattr(self, "episode_end_rows"):
+                self.episode_end_rows[int(done_env)] = self.rows_written
         self.pos += 1
         if self.pos == self.buffer_size:
             self.full = True
@@ -172,6 +187,16 @@ class PlannerReplayBuffer(ReplayBuffer):
     def reset(self) -> None:
         super().reset()
         self.final_observations.clear()
+        self._reset_episode_ends()
+
+    def sampleable_size(self) -> int:
+        """Rows per env that windows may be drawn from: every stored row, or with ``finished_episodes_only``
+        those of finished episodes (the mean over envs)."""
+        n_stored = self.size()
+        if not getattr(self, "finished_episodes_only", False):
+            return n_stored
+        finished = np.asarray(self.episode_end_rows) - (self.rows_written - n_stored)
+        return int(np.clip(finished, 0, n_stored).mean())
 
     def _valid_starts(self, age: np.ndarray, env: np.ndarray) -> np.ndarray:
         """Whether a window starting at chronological position ``age`` (0 = oldest stored step) is valid."""
@@ -183,6 +208,11 @@ class PlannerReplayBuffer(ReplayBuffer):
         valid = (age + horizon <= n_stored) & ((age + horizon < n_stored) | ends_episode)
         if horizon > 1:
             valid &= ~self.dones[steps[:, :-1], env[:, None]].any(axis=1)
+        if getattr(self, "finished_episodes_only", False):
+            # the stored rows of finished episodes, per env: those up to its last episode end
+            oldest = self.rows_written - n_stored
+            finished = np.asarray(self.episode_end_rows)[env] - oldest
+            valid &= age + horizon <= finished
         return valid
 
     def _sample_starts(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:

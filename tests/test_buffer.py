@@ -169,3 +169,31 @@ def test_pickle_round_trip(tmp_path):
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.numpy(), y.numpy())
     assert loaded.final_observations.keys() == buffer.final_observations.keys()
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_finished_episodes_only_samples_the_ended_episodes_of_each_env(full):
+    """The reference's buffer receives whole episodes: a running episode is not sampled until it ends."""
+
+    def buffer(**kwargs):
+        return PlannerReplayBuffer(40 if full else 1000, OBS_SPACE, ACT_SPACE, "cpu", n_envs=2, horizon=3, **kwargs)
+
+    # env 0: an episode of 10 steps, then a running one; env 1: three of 6, then a running one
+    episodes = [[10], [6, 6, 6]]
+    early = buffer(finished_episodes_only=True)
+    fill(early, episodes, steps=4)
+    assert early.sampleable_size() == 0  # no episode has ended yet
+    finished = buffer(finished_episodes_only=True)
+    fill(finished, episodes, steps=25)  # when full (20 rows per env), the 5 oldest rows are overwritten
+    samples = finished.sample(400)
+    check_windows(samples, 3)
+    ids, steps = samples.observations.numpy()[0, :, 0], samples.observations.numpy()[0, :, 1]
+    assert set(ids) <= {0.0, 1000.0, 1001.0, 1002.0}, "a window from a running episode was sampled"
+    assert steps[ids == 0.0].max() == 10 - 3  # a window may end on the episode's end
+    assert finished.sampleable_size() == ((10 - 5) + (18 - 5)) // 2 if full else (10 + 18) // 2
+    everything = buffer()
+    fill(everything, episodes, steps=25)
+    assert everything.sampleable_size() == everything.size()
+    assert {1.0, 1003.0} <= set(everything.sample(400).observations.numpy()[0, :, 0])  # the default samples them
+    restored = pickle.loads(pickle.dumps(finished))
+    assert restored.sampleable_size() == finished.sampleable_size()
