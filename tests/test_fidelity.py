@@ -87,3 +87,18 @@ def test_notes_are_appended_and_kept_when_the_page_is_republished(tmp_path):
     assert page.count("## How these runs were made") == 1
     assert page.endswith("Wall time: 9.6 min.\n")
     assert page.index("Verdict") < page.index("## How these runs were made")
+
+
+def test_over_the_run_averages_each_seeds_evaluations_up_to_the_step(tmp_path):
+    paths = [
+        _table(tmp_path, "ours", "tdmpcpc2", [100.0, 200.0], steps=(5000, 10000, 15000)),
+        _table(tmp_path, "ref", "reference_tdmpcpc2", [150.0], steps=(5000, 10000)),  # stopped at 10k
+    ]
+    table = fidelity.load_tables(paths)
+    means = fidelity.over_the_run(table, "tdmpcpc2", 10000)
+    # seed 0: 100 at 5k, 101 at 10k (the 15k row is after the step); seed 1: 200, 201
+    assert means["mean_reward"].tolist() == [100.5, 200.5] and means["seed"].tolist() == [0, 1]
+    assert fidelity.over_the_run(table, "reference_tdmpcpc2", 15000).empty  # no seed reached 15k
+    page = fidelity.markdown("quadruped-walk", table, [10000], reps=50)
+    assert "| 10000 | `tdmpcpc2` | 2 | 100.5, 200.5 | 150.5 [" in page
+    assert "| 10000 | `reference_tdmpcpc2` | 1 | 150.5 | 150.5 [150.5, 150.5] | 1.0 | +10.0 |  |" in page

@@ -68,6 +68,16 @@ def at_step(table: Any, algo: str, step: int) -> Any:
     return table[(table["algo"] == algo) & (table["timesteps"] == step)].sort_values("seed")
 
 
+def over_the_run(table: Any, algo: str, step: int) -> Any:
+    """A row per seed of ``algo`` that reached ``step``: the means of its evaluations up to ``step`` (the
+    planner's return, π's, the value bias), a less noisy figure than one evaluation of 5 episodes."""
+    rows = table[(table["algo"] == algo) & (table["timesteps"] <= step)]
+    reached = table[(table["algo"] == algo) & (table["timesteps"] == step)]["seed"]
+    rows = rows[rows["seed"].isin(reached)]
+    columns = [c for c in ("mean_reward", "mean_reward_pi", "value_bias_pct") if c in rows]
+    return rows.groupby("seed", as_index=False)[columns].mean().sort_values("seed")
+
+
 def arm_summary(rows: Any, reps: int, seed: int = 0) -> dict[str, Any]:
     """Seeds, returns, mean and IQM with their 95 % CIs, π's return and the value bias, of one arm at a step."""
     returns = rows["mean_reward"].to_numpy(dtype=float)
@@ -142,7 +152,29 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
         "|---|---|---|---|",
         *verdicts,
         "",
+        "Over the run: each seed's mean over its evaluations up to the step (every evaluation holds only 5",
+        "episodes, so one evaluation is noisy), then the same statistics and test over seeds:",
+        "",
+        "| up to step | arm | seeds | per-seed means | mean [95 % CI] | π alone | value bias % | loops |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    for step in steps:
+        for ours_algo, reference_algo in PAIRS.items():
+            summaries = {
+                algo: arm_summary(over_the_run(table, algo, step), reps) for algo in (ours_algo, reference_algo)
+            }
+            verdict = agree(summaries[ours_algo], summaries[reference_algo])
+            word = {True: "agree", False: "**differ**", None: "–"}[verdict]
+            for algo, summary in summaries.items():
+                returns = ", ".join(f"{value:.1f}" for value in summary["returns"]) or "–"
+                pi = f"{summary['mean_reward_pi']:.1f}" if "mean_reward_pi" in summary else "–"
+                bias = f"{summary['value_bias_pct']:+.1f}" if "value_bias_pct" in summary else "–"
+                cell = word if algo == ours_algo else ""
+                lines.append(
+                    f"| {step} | `{algo}` | {len(summary['seeds'])} | {returns} | {_cell(summary, 'mean')} | {pi} | "
+                    f"{bias} | {cell} |"
+                )
+    lines.append("")
     return "\n".join(lines)
 
 
