@@ -33,7 +33,8 @@ def test_each_dump_is_a_row_with_the_chosen_metrics(tmp_path):
     run.mkdir(parents=True)
     (run / "stdout.log").write_text(LOG)
     out = tmp_path / "training.csv"
-    training_log.main(["--runs", str(tmp_path), "--out", str(out)])
+    training_log.main(["--runs", str(tmp_path), "--out", str(out), "--figure", str(tmp_path / "training.png")])
+    assert (tmp_path / "training.png").stat().st_size > 0
     table = pd.read_csv(out)
     assert list(table.columns) == ["algo", "seed", "timesteps", *training_log.DEFAULT_KEYS]
     assert table["timesteps"].tolist() == [500, 3000]

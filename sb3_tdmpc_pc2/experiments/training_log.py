@@ -6,7 +6,8 @@
 (``train/q_scale``), whether the prior was on (``train/prior_active``), π's log-likelihood of its own samples
 (``train/pi_log_prob``, the reference's d-scaled convention: it grows as π's standard deviation shrinks) and the
 planner's mean std (``rollout/plan_std``)). A dump that lacks a metric leaves its cell empty. Small enough to
-publish beside ``evaluations.csv``, and what a curve of S_q or of π's spread rests on.
+publish beside ``evaluations.csv``, and what a curve of S_q or of π's spread rests on: ``--figure FILE`` draws
+each of the chosen metrics against the steps, a panel per metric and a line per run.
 """
 
 from __future__ import annotations
@@ -87,6 +88,36 @@ def write(rows: list[dict[str, object]], keys: Sequence[str], out: Path) -> None
     write_atomically(out, lambda file: file.write(buffer.getvalue().encode()))
 
 
+def plot(rows: list[dict[str, object]], keys: Sequence[str], path: Path) -> None:
+    """A panel per metric, a line per (algo, seed), against the environment steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = sorted({(str(row["algo"]), int(str(row["seed"]))) for row in rows})
+    algos = sorted({algo for algo, _ in runs})
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=True):
+        for algo, seed in runs:
+            points = [
+                (row["timesteps"], row[key])
+                for row in rows
+                if (row["algo"], row["seed"]) == (algo, seed) and row[key] != ""
+            ]
+            if points:
+                steps, values = zip(*points, strict=True)
+                ax.plot(
+                    steps, values, color=f"C{algos.index(algo)}", alpha=0.8, linewidth=1, label=f"{algo} seed {seed}"
+                )
+        ax.set_title(key)
+        ax.set_xlabel("environment steps")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    write_atomically(path, lambda file: fig.savefig(file, format="png", dpi=110))
+    plt.close(fig)
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_tdmpc_pc2.experiments.training_log",
@@ -95,6 +126,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--runs", type=Path, nargs="+", required=True, help="compare --out folders, or run folders")
     parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="logger keys (section/name)")
     parser.add_argument("--out", type=Path, required=True, help="the CSV file to write")
+    parser.add_argument("--figure", type=Path, help="also draw the metrics against the steps into this PNG")
     return parser.parse_args(argv)
 
 
@@ -102,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
     rows = collect(args.runs, args.keys)
     write(rows, args.keys, args.out)
+    if args.figure is not None:
+        plot(rows, args.keys, args.figure)
     print(f"wrote {len(rows)} rows to {args.out}")
 
 
