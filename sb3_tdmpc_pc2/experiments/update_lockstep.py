@@ -86,7 +86,9 @@ def run(
         buffer = pickle.load(file)  # noqa: S301 -- a buffer this project's compare wrote
     restore_replay_buffer(buffer)
     gym_env = gym.make(env)
-    obs_dim, action_dim = gym_env.observation_space.shape[0], gym_env.action_space.shape[0]
+    obs_shape, action_shape = gym_env.observation_space.shape, gym_env.action_space.shape
+    assert obs_shape is not None and action_shape is not None  # Box spaces (DMControl)
+    obs_dim, action_dim = obs_shape[0], action_shape[0]
     if buffer.observations.shape[-1] != obs_dim or buffer.actions.shape[-1] != action_dim:
         raise ValueError(f"{buffer_path} holds {buffer.observations.shape[-1]}-D observations, {env} has {obs_dim}.")
     settings = small_settings(conf_dir, env)
