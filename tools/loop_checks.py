@@ -1,0 +1,104 @@
+"""Two checks of where our training loop and the reference's could differ outside the agent (issue 28).
+
+``python -m tools.loop_checks env --reference-path REF --task quadruped-walk --seed 1`` steps our DMControl env
+(:mod:`envs.dmc`) and the reference's (its ``make_env``: dm-control, action repeat 2, ``action_scale``) from the
+same seed with the same uniform random actions and prints how far their observations and rewards are apart:
+at the reset, after the first step, and the step where the observations first differ by more than 1e-4.
+
+``python -m tools.loop_checks eval-noise --model RUN/final_model.zip --episodes 16`` evaluates one saved model's
+deterministic planner two ways on the same initial states: as ours does (the MPPI noise seeded afresh for each
+call, :attr:`~sb3_tdmpc_pc2.policy.TDMPCPolicy.DETERMINISTIC_PLAN_SEED`) and as the reference's ``eval_mode``
+does (fresh noise each call, the chosen elite's first action). It prints each episode's return and the means.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def env_check(reference_path: Path, task: str, seed: int, steps: int = 500) -> None:
+    from omegaconf import OmegaConf
+
+    from envs.dmc import make_dmc
+    from sb3_tdmpc_pc2.benchmarks.reference_agent import find_reference_package
+    from sb3_tdmpc_pc2.experiments import reference_loop
+
+    sys.path.insert(0, str(find_reference_package(reference_path)))
+    reference_loop._import_patched_reference()
+    from tdmpc_square.envs.dmcontrol import make_env  # type: ignore[import-not-found]  # the reference checkout
+
+    theirs = make_env(OmegaConf.create({"task": task, "obs": "state", "seed": seed, "multitask": False}))
+    ours = make_dmc(task)
+    first = np.abs(np.asarray(theirs.reset()[0]) - ours.reset(seed=seed)[0]).max()
+    print(f"reset: observations {first:.3g} apart")
+    rng = np.random.default_rng(0)
+    for step in range(steps):
+        action = rng.uniform(-1, 1, ours.action_space.shape).astype(np.float32)
+        obs_theirs, reward_theirs, *_ = theirs.step(action)
+        obs_ours, reward_ours, *_ = ours.step(action)
+        gap = float(np.abs(np.asarray(obs_theirs) - obs_ours).max())
+        if step == 0:
+            print(f"step 1: observations {gap:.3g} apart, rewards {abs(float(reward_theirs) - float(reward_ours)):.3g}")
+        if gap > 1e-4:
+            print(f"step {step + 1}: observations first more than 1e-4 apart ({gap:.3g})")
+            return
+    print(f"observations within 1e-4 for {steps} steps")
+
+
+def eval_noise(model_path: Path, episodes: int, task: str = "quadruped-walk") -> dict[str, list[float]]:
+    import gymnasium as gym
+    import torch as th
+
+    import envs  # noqa: F401  (registers the DMControl IDs)
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    model = TDMPCPC2.load(model_path, device="cpu")
+    policy, env = model.policy, gym.make(task)
+
+    def episode(seed: int, fixed: bool) -> float:
+        obs, _ = env.reset(seed=seed)
+        warm, start, total, done = None, True, 0.0, False
+        while not done:
+            decision = policy.act(th.as_tensor(obs).reshape(1, -1), warm, np.array([start]), deterministic=fixed)
+            warm, start = decision.warm_start, False
+            obs, reward, terminated, truncated, _ = env.step(decision.mean[0].numpy())
+            total, done = total + float(reward), terminated or truncated
+        return total
+
+    returns = {mode: [episode(1000 + i, mode == "seeded") for i in range(episodes)] for mode in ("seeded", "fresh")}
+    print(json.dumps({mode: [round(value, 1) for value in values] for mode, values in returns.items()}))
+    print({mode: round(float(np.mean(values)), 1) for mode, values in returns.items()})
+    return returns
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m tools.loop_checks", description=__doc__.split("\n\n")[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    env = commands.add_parser("env", help="our DMControl env against the reference's, same seed and actions")
+    env.add_argument("--reference-path", type=Path, required=True)
+    env.add_argument("--task", default="quadruped-walk")
+    env.add_argument("--seed", type=int, default=1)
+    noise = commands.add_parser("eval-noise", help="a model's deterministic planner, seeded noise against fresh")
+    noise.add_argument("--model", type=Path, required=True)
+    noise.add_argument("--episodes", type=int, default=16)
+    noise.add_argument("--task", default="quadruped-walk")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(1)
+    if args.command == "env":
+        env_check(args.reference_path, args.task, args.seed)
+    else:
+        eval_noise(args.model, args.episodes, args.task)
+
+
+if __name__ == "__main__":
+    main()
