@@ -101,4 +101,8 @@ def test_over_the_run_averages_each_seeds_evaluations_up_to_the_step(tmp_path):
     assert fidelity.over_the_run(table, "reference_tdmpcpc2", 15000).empty  # no seed reached 15k
     page = fidelity.markdown("quadruped-walk", table, [10000], reps=50)
     assert "| 10000 | `tdmpcpc2` | 2 | 100.5, 200.5 | 150.5 [" in page
-    assert "| 10000 | `reference_tdmpcpc2` | 1 | 150.5 | 150.5 [150.5, 150.5] | 1.0 | +10.0 |  |" in page
+    assert (
+        "| 10000 | `reference_tdmpcpc2` | 1 | 150.5 | 150.5 [150.5, 150.5] | 1.0 | 1.0 [1.0, 1.0] | +10.0 |  |" in page
+    )
+    # planner returns: ours' mean inside the reference's range (one seed, 150.5): agree; pi's equal (1.0): agree
+    assert "| 10000 | `tdmpcpc2` | 2 | 100.5, 200.5 | 150.5 [" in page and "| agree, agree |" in page

@@ -78,9 +78,12 @@ def over_the_run(table: Any, algo: str, step: int) -> Any:
     return rows.groupby("seed", as_index=False)[columns].mean().sort_values("seed")
 
 
-def arm_summary(rows: Any, reps: int, seed: int = 0) -> dict[str, Any]:
-    """Seeds, returns, mean and IQM with their 95 % CIs, π's return and the value bias, of one arm at a step."""
-    returns = rows["mean_reward"].to_numpy(dtype=float)
+def arm_summary(rows: Any, reps: int, seed: int = 0, column: str = "mean_reward") -> dict[str, Any]:
+    """Seeds, returns, mean and IQM with their 95 % CIs, π's return and the value bias, of one arm at a step
+    (``column``: the return the statistics are of, the planner's or π's)."""
+    if column not in rows or rows[column].isna().any():
+        return {"seeds": rows["seed"].tolist(), "returns": np.array([])}
+    returns = rows[column].to_numpy(dtype=float)
     summary: dict[str, Any] = {"seeds": rows["seed"].tolist(), "returns": returns}
     if len(returns) == 0:
         return summary
@@ -155,26 +158,29 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
         "Over the run: each seed's mean over its evaluations up to the step (every evaluation holds only 5",
         "episodes, so one evaluation is noisy), then the same statistics and test over seeds:",
         "",
-        "| up to step | arm | seeds | per-seed means | mean [95 % CI] | π alone | value bias % | loops |",
-        "|---|---|---|---|---|---|---|---|",
+        "| up to step | arm | seeds | per-seed means | mean [95 % CI] | π alone: per-seed means | π alone: mean "
+        "[95 % CI] | value bias % | loops: planner, π |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for step in steps:
         for ours_algo, reference_algo in PAIRS.items():
-            summaries = {
-                algo: arm_summary(over_the_run(table, algo, step), reps) for algo in (ours_algo, reference_algo)
-            }
-            verdict = agree(summaries[ours_algo], summaries[reference_algo])
-            word = {True: "agree", False: "**differ**", None: "–"}[verdict]
+            arms = (ours_algo, reference_algo)
+            runs = {algo: over_the_run(table, algo, step) for algo in arms}
+            summaries = {algo: arm_summary(runs[algo], reps) for algo in arms}
+            pis = {algo: arm_summary(runs[algo], reps, column="mean_reward_pi") for algo in arms}
+            words = [
+                {True: "agree", False: "**differ**", None: "–"}[agree(of[ours_algo], of[reference_algo])]
+                for of in (summaries, pis)
+            ]
             for algo, summary in summaries.items():
                 returns = ", ".join(f"{value:.1f}" for value in summary["returns"]) or "–"
-                pi = f"{summary['mean_reward_pi']:.1f}" if "mean_reward_pi" in summary else "–"
+                pi_returns = ", ".join(f"{value:.1f}" for value in pis[algo]["returns"]) or "–"
                 bias = f"{summary['value_bias_pct']:+.1f}" if "value_bias_pct" in summary else "–"
-                cell = word if algo == ours_algo else ""
+                cell = ", ".join(words) if algo == ours_algo else ""
                 lines.append(
-                    f"| {step} | `{algo}` | {len(summary['seeds'])} | {returns} | {_cell(summary, 'mean')} | {pi} | "
-                    f"{bias} | {cell} |"
+                    f"| {step} | `{algo}` | {len(summary['seeds'])} | {returns} | {_cell(summary, 'mean')} | "
+                    f"{pi_returns} | {_cell(pis[algo], 'mean')} | {bias} | {cell} |"
                 )
-    lines.append("")
     return "\n".join(lines)
 
 
