@@ -60,6 +60,7 @@ class ValueBiasCallback(BaseCallback):
         self.eval_freq, self.n_eval_episodes, self.gamma = eval_freq, n_eval_episodes, gamma
         self.n_planner_episodes, self.log_path, self.seed = n_planner_episodes, log_path, seed
         self.history: dict[str, list[float]] = {}
+        self._seeded = False
 
     def _init_callback(self) -> None:
         if not hasattr(self.model.policy, "world_model"):
@@ -91,7 +92,10 @@ class ValueBiasCallback(BaseCallback):
         gamma = model.gamma if self.gamma is None else self.gamma
         q_estimates, mc_returns, returns = [], [], []
         for episode in range(self.n_eval_episodes):
-            obs, _ = self.eval_env.reset(seed=self.seed if episode == 0 else None)
+            # Only the first reset of the callback is seeded: reseeding at each evaluation would measure pi on
+            # the same n_eval_episodes initial states all run long.
+            obs, _ = self.eval_env.reset(seed=None if self._seeded else self.seed)
+            self._seeded = True
             z = world_model.encode(self._obs(obs))
             action = world_model.policy(z).mean_action
             q_estimates.append(two_hot_inv(world_model.q_logits(z, action), world_model.bins).mean().item())

@@ -91,3 +91,33 @@ def test_rejects_other_algorithms():
 
     with pytest.raises(TypeError, match="TDMPCPC2"):
         ValueBiasCallback("Pendulum-v1").init_callback(SAC("MlpPolicy", "Pendulum-v1"))
+
+
+class StartRecordingEnv(CountingEnv):
+    """CountingEnv that records the first draw of its RNG at every reset: the episode's initial state."""
+
+    def __init__(self):
+        self.starts = []
+
+    def reset(self, *, seed=None, options=None):
+        observation, info = super().reset(seed=seed)
+        self.starts.append(float(self.np_random.random()))
+        return observation, info
+
+
+def test_each_evaluation_starts_from_new_initial_states(model, tmp_path):
+    """Only the callback's first reset is seeded: reseeding at every evaluation would evaluate pi on the same
+    n_eval_episodes initial states all run long (a few states' return, not pi's)."""
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    env = StartRecordingEnv()
+    callback = ValueBiasCallback(env, n_eval_episodes=2, seed=7)
+    callback.init_callback(model)
+    callback.evaluate()
+    callback.evaluate()
+    assert len(env.starts) == 4 and len(set(env.starts)) == 4, "an evaluation repeated earlier initial states"
+    again = StartRecordingEnv()  # the same seed: the same sequence of initial states (repeatable)
+    repeat = ValueBiasCallback(again, n_eval_episodes=2, seed=7)
+    repeat.init_callback(model)
+    repeat.evaluate()
+    repeat.evaluate()
+    assert again.starts == env.starts

@@ -9,6 +9,11 @@ at the reset, after the first step, and the step where the observations first di
 deterministic planner two ways on the same initial states: as ours does (the MPPI noise seeded afresh for each
 call, :attr:`~sb3_tdmpc_pc2.policy.TDMPCPolicy.DETERMINISTIC_PLAN_SEED`) and as the reference's ``eval_mode``
 does (fresh noise each call, the chosen elite's first action). It prints each episode's return and the means.
+
+``python -m tools.loop_checks pi-states --model RUN/final_model.zip --evaluations 6`` evaluates π alone (5 episodes
+per evaluation, as ``compare``) the way :class:`~sb3_tdmpc_pc2.callbacks.ValueBiasCallback` did before round 7,
+reseeding its env at every evaluation (so every evaluation saw the same 5 initial states), and as it does now,
+seeding only the first reset; it prints each evaluation's mean return both ways.
 """
 
 from __future__ import annotations
@@ -78,6 +83,36 @@ def eval_noise(model_path: Path, episodes: int, task: str = "quadruped-walk") ->
     return returns
 
 
+def pi_states(model_path: Path, evaluations: int, task: str = "quadruped-walk", seed: int = 20_000) -> None:
+    import gymnasium as gym
+    import torch as th
+
+    import envs  # noqa: F401  (registers the DMControl IDs)
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    world_model = TDMPCPC2.load(model_path, device="cpu").policy.world_model
+    world_model.train(False)
+
+    def evaluation(env: gym.Env, reseed: bool, first: bool) -> float:
+        returns = []
+        for episode in range(5):
+            obs, _ = env.reset(seed=seed if episode == 0 and (reseed or first) else None)
+            total, done = 0.0, False
+            while not done:
+                with th.no_grad():
+                    action = world_model.policy(world_model.encode(th.as_tensor(obs).reshape(1, -1))).mean_action
+                obs, reward, terminated, truncated, _ = env.step(action[0].numpy())
+                total, done = total + float(reward), terminated or truncated
+            returns.append(total)
+        return float(np.mean(returns))
+
+    for reseed in (True, False):
+        env = gym.make(task)
+        means = [evaluation(env, reseed, i == 0) for i in range(evaluations)]
+        label = "reseeded at every evaluation (before)" if reseed else "seeded once (now)"
+        print(f"{label}: " + ", ".join(f"{value:.1f}" for value in means) + f"; mean {np.mean(means):.1f}")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m tools.loop_checks", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -89,6 +124,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     noise.add_argument("--model", type=Path, required=True)
     noise.add_argument("--episodes", type=int, default=16)
     noise.add_argument("--task", default="quadruped-walk")
+    states = commands.add_parser("pi-states", help="pi's evaluation reseeded every time (before) and seeded once")
+    states.add_argument("--model", type=Path, required=True)
+    states.add_argument("--evaluations", type=int, default=6)
+    states.add_argument("--task", default="quadruped-walk")
     args = parser.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -96,6 +135,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     torch.set_num_threads(1)
     if args.command == "env":
         env_check(args.reference_path, args.task, args.seed)
+    elif args.command == "pi-states":
+        pi_states(args.model, args.evaluations, args.task)
     else:
         eval_noise(args.model, args.episodes, args.task)
 
