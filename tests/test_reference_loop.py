@@ -62,6 +62,11 @@ def test_logger_writes_compare_table_and_drops_step_zero(tmp_path):
     assert (row["algo"], row["seed"], row["timesteps"]) == ("reference_tdmpc2", 2, 5000)
     assert row["value_bias_pct"] == pytest.approx(50.0)  # 100 * (3 - 2) / 2
     assert (tmp_path / "train.json").read_text() == '{"consistency_loss": 0.5}'
+    logger.log({"step": 5500, "pi_scale": 3.5, "grad_norm": 1.25}, "train")
+    training = pd.read_csv(tmp_path / "training.csv")
+    assert list(training.columns) == ["step", *reference_loop.TRAINING_COLUMNS]
+    assert training["step"].isna()[0] and training["step"][1] == 5500  # the first record had no step
+    assert training["pi_scale"][1] == 3.5 and training["consistency_loss"][0] == 0.5
 
 
 def _reference_path() -> Path | None:

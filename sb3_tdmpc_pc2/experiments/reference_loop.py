@@ -33,8 +33,8 @@ What is patched, and nothing else (the loop, buffer, env wrapper and agent run a
   deterministic planner), ``eval_pi`` and ``eval_value`` on, and ``eval_value``'s 100 Monte-Carlo and
   100 Q samples lowered to ``eval_episodes`` (ours: 5 episodes of pi). No videos, no checkpoints.
 * **Logging.** The trainer's ``Logger`` (wandb, CSV files in a Hydra work dir) is replaced by one that
-  writes the ``eval`` records to ``evaluations.csv`` (atomically, after every evaluation) and keeps the
-  last ``train`` record in ``train.json``.
+  writes the ``eval`` records to ``evaluations.csv`` (atomically, after every evaluation), keeps the
+  last ``train`` record in ``train.json`` and appends every one (an episode's) to ``training.csv``.
 
 The reference counts ``step`` as we count ``num_timesteps`` (agent decisions, each applying the action
 ``action_repeat`` = 2 times), evaluates at step 0 and then every ``eval_freq`` steps at an episode's end;
@@ -92,6 +92,20 @@ COLUMNS = (
 )
 
 
+#: the reference's ``train`` metrics kept per episode in ``training.csv`` (``pi_scale`` is its S_q)
+TRAINING_COLUMNS = (
+    "episode_reward",
+    "pi_scale",
+    "grad_norm",
+    "consistency_loss",
+    "reward_loss",
+    "value_loss",
+    "pi_loss",
+    "pi_loss_q",
+    "pi_loss_prior",
+)
+
+
 def small_settings(conf_dir: Path, env: str, algo: str = "tdmpcpc2") -> dict[str, Any]:
     """The reference-config keys of our zoo entry for ``env`` in ``conf_dir/<algo>.yml``."""
     from sb3_tdmpc_pc2.experiments.configs import _raw_entry
@@ -137,6 +151,7 @@ class EvaluationLogger:
         if category == "train":
             record = {key: float(value) for key, value in metrics.items() if _is_number(value)}
             _write_atomic(self.out / "train.json", json.dumps(record))
+            self._append_training(record)
             return
         if category != "eval" or int(metrics["step"]) == 0:
             return
@@ -157,6 +172,16 @@ class EvaluationLogger:
             f"pi {metrics['episode_reward_pi']:.1f}, ({time.time() - self.start:.0f} s)",
             flush=True,
         )
+
+    def _append_training(self, record: dict[str, float]) -> None:
+        """One row per logged episode in ``training.csv``: step, the running Q scale and the training losses."""
+        path = self.out / "training.csv"
+        columns = ("step", *TRAINING_COLUMNS)
+        new = not path.exists()
+        with path.open("a") as file:
+            if new:
+                file.write(",".join(columns) + "\n")
+            file.write(",".join(f"{record[key]:.8g}" if key in record else "" for key in columns) + "\n")
 
     def write(self) -> None:
         seconds = time.time() - self.start
