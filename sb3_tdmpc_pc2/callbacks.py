@@ -85,13 +85,16 @@ class ValueBiasCallback(BaseCallback):
     def evaluate(self) -> dict[str, float]:
         """Run the K episodes of pi, log and return the metrics (keys without the ``eval/`` prefix)."""
         assert self.eval_env is not None
-        model = cast("TDMPCPC2", self.model)  # _init_callback checked that its policy has a world model
+        model = cast("TDMPCPC2", self.model)
+        self.num_timesteps = (
+            model.num_timesteps
+        )  # also when called directly, not from on_step  # _init_callback checked that its policy has a world model
         policy = model.policy
         world_model = policy.world_model
         policy.set_training_mode(False)
         gamma = model.gamma if self.gamma is None else self.gamma
         q_estimates, mc_returns, returns = [], [], []
-        for episode in range(self.n_eval_episodes):
+        for _ in range(self.n_eval_episodes):
             # Only the first reset of the callback is seeded: reseeding at each evaluation would measure pi on
             # the same n_eval_episodes initial states all run long.
             obs, _ = self.eval_env.reset(seed=None if self._seeded else self.seed)

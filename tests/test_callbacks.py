@@ -121,3 +121,13 @@ def test_each_evaluation_starts_from_new_initial_states(model, tmp_path):
     repeat.evaluate()
     repeat.evaluate()
     assert again.starts == env.starts
+
+
+def test_a_direct_evaluation_logs_the_models_step(model, tmp_path):
+    """Called directly (compare's run callback does), not from on_step: the dump is at the model's step."""
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.num_timesteps = 1234
+    callback = ValueBiasCallback(CountingEnv(), n_eval_episodes=1)
+    callback.init_callback(model)
+    callback.evaluate()
+    assert callback.history["timesteps"] == [1234]

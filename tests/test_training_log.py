@@ -16,6 +16,12 @@ Using cpu device
 ------------------------------------
 Pretraining: 2500 updates
 ------------------------------------
+| eval/                 |          |
+|    mean_reward_pi     | 20.1     |
+| time/                 |          |
+|    total_timesteps    | 2500     |
+------------------------------------
+------------------------------------
 | rollout/              |          |
 |    plan_std           | 0.348    |
 | time/                 |          |
@@ -37,10 +43,9 @@ def test_each_dump_is_a_row_with_the_chosen_metrics(tmp_path):
     assert (tmp_path / "training.png").stat().st_size > 0
     table = pd.read_csv(out)
     assert list(table.columns) == ["algo", "seed", "timesteps", *training_log.DEFAULT_KEYS]
-    assert table["timesteps"].tolist() == [500, 3000]
+    assert table["timesteps"].tolist() == [3000]  # the random phase's dump and the evaluation's hold none of the keys
     assert set(table["algo"]) == {"tdmpcpc2_s10"} and set(table["seed"]) == {2}
-    assert pd.isna(table.loc[0, "train/q_scale"])  # the random phase logs no update
-    row = table.iloc[1]
+    row = table.iloc[0]
     assert (row["train/q_scale"], row["train/prior_active"], row["train/pi_log_prob"]) == (24.1, 1.0, 345.0)
     assert row["rollout/plan_std"] == pytest.approx(0.348)
 

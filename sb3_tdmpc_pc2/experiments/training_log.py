@@ -57,6 +57,8 @@ def run_rows(stdout_log: Path, keys: Sequence[str]) -> list[dict[str, object]]:
     algo, seed = stdout_log.parent.parent.name, int(stdout_log.parent.name.removeprefix("seed_"))
     rows = []
     for table in dumps(stdout_log.read_text()):
+        if not any(key in table for key in keys):  # an evaluation's dump, or the random phase's
+            continue
         row: dict[str, object] = {"algo": algo, "seed": seed, "timesteps": int(table["time/total_timesteps"])}
         row.update({key: table.get(key, "") for key in keys})
         rows.append(row)
