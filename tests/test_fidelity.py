@@ -106,3 +106,11 @@ def test_over_the_run_averages_each_seeds_evaluations_up_to_the_step(tmp_path):
     )
     # planner returns: ours' mean inside the reference's range (one seed, 150.5): agree; pi's equal (1.0): agree
     assert "| 10000 | `tdmpcpc2` | 2 | 100.5, 200.5 | 150.5 [" in page and "| agree, agree |" in page
+
+
+def test_the_notes_start_after_a_blank_line(tmp_path):
+    paths = [_table(tmp_path, "ours", "tdmpcpc2", [100.0]), _table(tmp_path, "ref", "reference_tdmpcpc2", [110.0])]
+    notes = tmp_path / "notes.md"
+    notes.write_text("## How\n")
+    page = fidelity.publish("quadruped-walk", paths, tmp_path / "out", [25000], reps=50, notes=notes)
+    assert "|\n\n## How\n" in page

@@ -181,6 +181,7 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
                     f"| {step} | `{algo}` | {len(summary['seeds'])} | {returns} | {_cell(summary, 'mean')} | "
                     f"{pi_returns} | {_cell(pis[algo], 'mean')} | {bias} | {cell} |"
                 )
+    lines.append("")
     return "\n".join(lines)
 
 
