@@ -85,10 +85,8 @@ class ValueBiasCallback(BaseCallback):
     def evaluate(self) -> dict[str, float]:
         """Run the K episodes of pi, log and return the metrics (keys without the ``eval/`` prefix)."""
         assert self.eval_env is not None
-        model = cast("TDMPCPC2", self.model)
-        self.num_timesteps = (
-            model.num_timesteps
-        )  # also when called directly, not from on_step  # _init_callback checked that its policy has a world model
+        model = cast("TDMPCPC2", self.model)  # _init_callback checked that its policy has a world model
+        self.num_timesteps = model.num_timesteps  # also when called directly, not from on_step
         policy = model.policy
         world_model = policy.world_model
         policy.set_training_mode(False)
