@@ -49,10 +49,15 @@ def mish(x: th.Tensor) -> th.Tensor:
         # would also keep the compiled update out of AOTAutograd's cache (a warm start retraces it).
         e = x.clamp(max=20.0).exp()
         return x - 2.0 * x * ((e + 1.0).square() + 1.0).reciprocal()
-    if th.is_grad_enabled() and x.requires_grad:
-        return _MishFunction.apply(x)
+    if th.is_grad_enabled():
+        if x.requires_grad:
+            return _MishFunction.apply(x)
+        # Inside a packed update (vmap) a tensor that autograd tracks need not say so: no in-place steps here.
+        e = x.clamp(max=20.0).exp()
+        return x - 2.0 * x * ((e + 1.0).square() + 1.0).reciprocal()
     # No clamp needed here: an overflow to inf gives r = 0, i.e. mish(x) = x, as it should.
-    r = th.exp(x).add_(1.0).square_().add_(1.0).reciprocal_()
+    e = th.exp(x).add_(1.0)
+    r = (e * e).add_(1.0).reciprocal_()  # e * e, not square_: vmap (a packed plan) has no batching rule for it
     return th.addcmul(x, x, r, value=-2.0)
 
 
@@ -75,11 +80,12 @@ def _sparse_keep_multiplier(n: int, p: float, dtype: th.dtype, device: th.device
     # Geometric(p) draws as ``Tensor.geometric_`` makes them (ceil(log(u) / log1p(-p)) of one uniform double
     # each, the same values and generator state); compiled, ``geometric`` has no C++ shim and would go
     # through Python on every call. Doubles: the integer sums are exact to 2^53.
-    uniform = th.empty(count, dtype=th.float64, device=device).uniform_()
+    # th.rand, not empty().uniform_(): the same draws, and a packed update (vmap) can give each seed its own.
+    uniform = th.rand(count, dtype=th.float64, device=device)
     gaps = th.ceil(th.log(uniform) / math.log1p(-p))
     positions = gaps.cumsum(0).sub(1.0).clamp(max=float(n)).long()
     keep = th.full((n + 1,), 1.0 / (1.0 - p), dtype=dtype, device=device)
-    return keep.index_fill_(0, positions, 0.0)[:n]
+    return keep.index_fill(0, positions, 0.0)[:n]
 
 
 def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:

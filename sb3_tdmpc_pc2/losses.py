@@ -284,7 +284,7 @@ def awac_policy_loss(
     term = _q_term(world_model, latents, scale, rho, 0.0, eps)
     with th.no_grad():
         q_data = scale(world_model.q_value(latents, actions, "avg", detach_params=True))
-        weight = th.exp((term.q - q_data) / awac_lambda).clamp_(AWAC_WEIGHT_MIN, AWAC_WEIGHT_MAX)
+        weight = th.exp((term.q - q_data) / awac_lambda).clamp(AWAC_WEIGHT_MIN, AWAC_WEIGHT_MAX)
     log_likelihood = world_model.raw_log_likelihood(latents, actions)
     total = (term.weights * (-weight * log_likelihood).mean(dim=(1, 2))).mean()
     zero = th.zeros_like(total)

@@ -139,6 +139,16 @@ def episode_discount(episode_length: int) -> float:
     return float(min(max((frac - 1.0) / frac, 0.95), 0.995))
 
 
+def quantiles(x: th.Tensor, q: th.Tensor) -> th.Tensor:
+    """``torch.quantile(x, q, dim=0)`` (linear interpolation between order statistics), from a sort and a gather:
+    the same values, with ops that ``vmap`` batches (``torch.quantile`` has no batching rule)."""
+    ranks = q * (x.shape[0] - 1)
+    below = ranks.floor()
+    ordered = x.sort(dim=0).values
+    low, high = ordered[below.long()], ordered[ranks.ceil().long()]
+    return th.lerp(low, high, (ranks - below).reshape(-1, *([1] * (x.dim() - 1))))
+
+
 class RunningScale(nn.Module):
     """Running estimate of the Q-value scale ``S_q`` (the 5-95 percentile range, floored at 1).
 
@@ -158,8 +168,9 @@ class RunningScale(nn.Module):
 
     @th.no_grad()
     def update(self, x: th.Tensor) -> None:
-        low, high = th.quantile(x.detach().reshape(x.shape[0], -1).float(), self._quantiles, dim=0).mean(-1)
-        self.value.lerp_(th.clamp(high - low, min=1.0), self.tau)
+        low, high = quantiles(x.detach().reshape(x.shape[0], -1).float(), self._quantiles).mean(-1)
+        # copy_ of an out-of-place lerp, not lerp_: the same value, and a packed update (vmap) has a rule for it
+        self.value.copy_(th.lerp(self.value, th.clamp(high - low, min=1.0), self.tau))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return x / self.value

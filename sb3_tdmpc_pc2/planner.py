@@ -95,13 +95,15 @@ def estimate_value_fast(
     """:func:`estimate_value` with the shared start state's first-layer half precomputed (``projected``,
     from :meth:`WorldModel.project_latent`, (n_envs, 2 * mlp_dim)) and dynamics and reward sharing one
     matmul per step. Same values, same random draws."""
-    horizon, n_envs, n_samples, _ = actions.shape
+    horizon = actions.shape[0]
     z_t = z.unsqueeze(1)
-    value = th.zeros(n_envs, n_samples, 1, device=z.device, dtype=z.dtype)
+    # Accumulated from the first reward (0 + 1 * r_0 is r_0 exactly) rather than in place on zeros: a tensor made
+    # here would not carry the seed dimension of a packed plan (vmap), and vmap refuses to add a batched value to it.
+    value = th.empty(0)
     weight = 1.0
     for t in range(horizon):
         z_t, reward = world_model.rollout_step(z_t, actions[t], weights, projected.unsqueeze(1) if t == 0 else None)
-        value.add_(reward, alpha=weight)
+        value = reward if t == 0 else value.add_(reward, alpha=weight)
         weight *= discount
     terminal_action = world_model.policy(z_t).action
     value.add_(world_model.q_value(z_t, terminal_action, "avg"), alpha=weight)
@@ -140,15 +142,16 @@ def plan(
     num_samples, num_elites, num_pi = config.num_samples, config.num_elites, config.num_pi_trajs
     # Time-major samples, (H, n_envs, num_samples, A): each step's actions are contiguous.
     pi_actions = policy_trajectories(world_model, z, num_pi, horizon) if num_pi > 0 else None
-    mean = th.zeros(horizon, n_envs, action_dim, device=z.device, dtype=z.dtype)
-    mean[:-1] = warm_start.transpose(0, 1)[1:]
+    # The warm start shifted one step, last slot zero (out of place, so that a packed plan can vmap it).
+    shifted = warm_start.transpose(0, 1)
+    mean = th.cat([shifted[1:], th.zeros_like(shifted[:1])])
     std = th.full_like(mean, config.max_std)
     rollout = world_model.rollout_weights()
     projected = world_model.project_latent(z, rollout)
 
     for _ in range(config.iterations):
         noise = th.randn(horizon, n_envs, num_samples - num_pi, action_dim, device=z.device, dtype=z.dtype)
-        sampled = th.addcmul(mean.unsqueeze(2), std.unsqueeze(2), noise).clamp_(-1.0, 1.0)
+        sampled = th.addcmul(mean.unsqueeze(2), std.unsqueeze(2), noise).clamp(-1.0, 1.0)
         # A new tensor rather than out= into a slice: torch.compile cannot trace a non-contiguous out=.
         actions = sampled if pi_actions is None else th.cat([pi_actions, sampled], dim=2)
         value = value_fn(world_model, z, actions, config.discount, rollout, projected).nan_to_num_(0.0)
@@ -158,12 +161,10 @@ def plan(
         score = score / score.sum(1, keepdim=True)
         weights = (score / (score.sum(1, keepdim=True) + 1e-9))[None, :, :, None]
         mean = (weights * elite_actions).sum(2)
-        std = (
-            (weights * (elite_actions - mean.unsqueeze(2)).pow(2)).sum(2).sqrt().clamp_(config.min_std, config.max_std)
-        )
+        std = (weights * (elite_actions - mean.unsqueeze(2)).pow(2)).sum(2).sqrt().clamp(config.min_std, config.max_std)
 
     # Sample one elite in proportion to its score (Gumbel-max: stays on the device).
-    gumbel = -th.log(-th.log(th.rand_like(score).clamp_(1e-20, 1.0)))
+    gumbel = -th.log(-th.log(th.rand_like(score).clamp(1e-20, 1.0)))
     choice = (score.log() + gumbel).argmax(1)
     chosen_first = elite_actions[0, th.arange(n_envs, device=z.device), choice]
     return PlanResult(chosen_first, std[0], mean.transpose(0, 1).contiguous())
