@@ -8,11 +8,22 @@ what it returns (the action, and the behaviour Gaussian's mean and std) is what 
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_tdmpc_pc2.policy import TDMPCPolicy
+from sb3_tdmpc_pc2.buffer import TrajectorySamples
+from sb3_tdmpc_pc2.policy import Act, TDMPCPolicy
+
+
+class PackMember(Protocol):
+    """A model's handle on the pack it is a seed of: its rollout plans and updates run with the other seeds'."""
+
+    def plan(self, obs: th.Tensor, warm_start: th.Tensor, keep: th.Tensor) -> Act: ...
+
+    def update(self, data: TrajectorySamples) -> dict[str, th.Tensor]: ...
 
 
 class RolloutActingMixin:
@@ -28,13 +39,20 @@ class RolloutActingMixin:
     _pi_episodes: np.ndarray
     _plan_std_log: list[float]
     _pi_collected_log: list[float]
+    _pack_member: PackMember | None  #: set when the model is a seed of a pack (:mod:`sb3_tdmpc_pc2.lockstep`)
 
     def _act(self, obs: th.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The training rollout's (action, behaviour mean, behaviour std): planned, or pi's for the envs
         whose episode was drawn for the nominal policy (``nominal_policy_prob``)."""
         starts = self._episode_starts_rollout
         if self.nominal_policy_prob == 0:  # every env plans: one call, no per-env bookkeeping
-            decision = self.policy.act(obs, self._warm_start, starts, deterministic=False)
+            if self._pack_member is not None:  # one seed of a pack: the plan runs with the other seeds'
+                obs = obs.float()
+                warm_start, keep = self.policy.plan_inputs(obs, self._warm_start, starts)
+                keep = th.ones_like(warm_start[:, :1, :1]) if keep is None else keep
+                decision = self._pack_member.plan(obs, warm_start, keep)
+            else:
+                decision = self.policy.act(obs, self._warm_start, starts, deterministic=False)
             self._warm_start = decision.warm_start
             scaled, mean, std = (value.cpu().numpy() for value in decision[:3])
             self._pi_collected_log.append(0.0)

@@ -307,6 +307,8 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         self._pi_collected_log: list[float] = []
         self._train_sums: dict[str, th.Tensor] = {}  # train/* sums since the last dump
         self._train_count = 0
+        if not hasattr(self, "_pack_member"):
+            self._pack_member = None  # a seed of a pack (sb3_tdmpc_pc2.lockstep) plans and updates with the others
 
     def _setup_learn(
         self,
@@ -530,6 +532,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
             "_fused_step",
             "_adam_groups",
             "_cache_marked",
+            "_pack_member",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

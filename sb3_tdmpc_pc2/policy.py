@@ -69,7 +69,7 @@ def planned_action(
     if keep is not None:
         warm_start = warm_start * keep
     result = plan(world_model, z, warm_start, config)
-    action = (result.action + result.std * th.randn_like(result.action)).clamp_(-1.0, 1.0)
+    action = (result.action + result.std * th.randn_like(result.action)).clamp(-1.0, 1.0)
     return Act(action, result.action, result.std, result.mean)
 
 
@@ -280,15 +280,7 @@ class TDMPCPolicy(BasePolicy):
             action = out.mean_action if deterministic else out.action
             zeros = obs.new_zeros(n_envs, self.horizon, action_dim)
             return Act(action, out.mean_action, out.log_std.exp(), zeros)
-        keep = None
-        if warm_start is None or warm_start.shape != (n_envs, self.horizon, action_dim):
-            warm_start = obs.new_zeros(n_envs, self.horizon, action_dim)
-        else:
-            # standard strides (a size-1 dim's stride varies between tensors of one shape), so the compiled
-            # decision's inputs look alike at every step
-            warm_start = warm_start.to(obs).clone(memory_format=th.contiguous_format)
-            if episode_start is not None:
-                keep = 1.0 - th.as_tensor(episode_start, dtype=obs.dtype, device=obs.device).reshape(n_envs, 1, 1)
+        warm_start, keep = self.plan_inputs(obs, warm_start, episode_start)
         if self._plan_fn is None:
             self.use_compiled(self.compile is True)
         assert self._plan_fn is not None
@@ -297,6 +289,21 @@ class TDMPCPolicy(BasePolicy):
                 decision = self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
             return Act(decision.mean, decision.mean, decision.std, decision.warm_start)
         return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
+
+    def plan_inputs(
+        self, obs: th.Tensor, warm_start: th.Tensor | None, episode_start: th.Tensor | np.ndarray | None
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """The warm start and its mask ``keep`` (0 where an episode starts) that :func:`planned_action` takes:
+        zeros and no mask without a warm start of the batch's shape."""
+        n_envs, action_dim = obs.shape[0], self.action_space.shape[0]
+        if warm_start is None or warm_start.shape != (n_envs, self.horizon, action_dim):
+            return obs.new_zeros(n_envs, self.horizon, action_dim), None
+        # standard strides (a size-1 dim's stride varies between tensors of one shape), so the compiled
+        # decision's inputs look alike at every step
+        warm_start = warm_start.to(obs).clone(memory_format=th.contiguous_format)
+        if episode_start is None:
+            return warm_start, None
+        return warm_start, 1.0 - th.as_tensor(episode_start, dtype=obs.dtype, device=obs.device).reshape(n_envs, 1, 1)
 
     def use_compiled(self, enabled: bool) -> None:
         """Plan with the compiled MPPI step (``torch.compile``, eager fallback) or the eager one."""

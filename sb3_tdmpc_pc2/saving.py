@@ -15,6 +15,7 @@ from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv
@@ -85,6 +86,15 @@ class SavingMixin(_Algorithm):
         if isinstance(path, io.BufferedIOBase):
             return super().save(path, exclude, include)
         write_atomically(_atomic_target(path, ".zip"), lambda file: BaseAlgorithm.save(self, file, exclude, include))
+
+    def get_parameters(self) -> dict[str, dict]:
+        """SB3's state dicts of the policy and optimisers; each tensor on its own storage when the model is a seed
+        of a pack (:mod:`sb3_tdmpc_pc2.packing`), whose tensors are views of the pack's stacks: ``torch.save`` of
+        a view writes its whole storage, every seed's values."""
+        params = super().get_parameters()
+        if getattr(self, "_pack_member", None) is None:
+            return params
+        return th.utils._pytree.tree_map_only(th.Tensor, lambda tensor: tensor.clone(), params)
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Save the replay buffer (pickle) atomically, with only its filled rows (:func:`dump_replay_buffer`);

@@ -16,6 +16,7 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 
+from sb3_tdmpc_pc2.acting import PackMember
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer, TrajectorySamples
 from sb3_tdmpc_pc2.compile import cache_is_warm, cxx_compiler_available, maybe_compile
 from sb3_tdmpc_pc2.losses import (
@@ -67,6 +68,7 @@ class UpdateMixin:
     min_std: float
     awac_lambda: float
     num_bins: int
+    _pack_member: PackMember | None
 
     def _use_compiled(self, enabled: bool) -> None:
         """Run the plan and the update compiled (``torch.compile``, eager fallback) or eagerly.
@@ -126,6 +128,8 @@ class UpdateMixin:
     def _update(self, batch_size: int) -> dict[str, th.Tensor]:
         """One world-model step, one constrained policy step and the target update."""
         data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+        if self._pack_member is not None:  # one seed of a pack: the update runs with the other seeds'
+            return self._pack_member.update(data)
         if self._fused_step is not None:
             model_groups, pi_groups = self._current_adam_groups()
             with th.no_grad():
