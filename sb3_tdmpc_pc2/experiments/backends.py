@@ -37,7 +37,7 @@ def default_threads(num_cpus: int | None, parallel_runs: int, cluster: bool) -> 
 
 
 def run_grid(
-    run_dirs: Sequence[str],
+    run_dirs: Sequence[str | Sequence[str]],
     backend: str = "ray",
     address: str | None = None,
     num_cpus: int | None = None,
@@ -46,7 +46,8 @@ def run_grid(
 ) -> None:
     """Run every run folder (each holds its ``spec.json``) to completion, retrying failed attempts.
 
-    :param run_dirs: the run folders
+    :param run_dirs: the run folders; an entry that is a list of folders is a pack (packed seeds), run in one
+        process (:func:`~sb3_tdmpc_pc2.experiments.run.run_pack`) and retried as one
     :param backend: ``"ray"`` (tasks on a local or existing Ray cluster) or ``"local"`` (a thread pool
         of subprocesses on this machine)
     :param address: the Ray cluster to join; ``None`` starts a local one
@@ -62,12 +63,15 @@ def run_grid(
         if address is not None
         else "a local Ray instance"
     )
+    flat = [run_dir for job in run_dirs for run_dir in ([job] if isinstance(job, str) else job)]
+    packs = [job for job in run_dirs if not isinstance(job, str)]
+    packed = f", {sum(map(len, packs))} of them in {len(packs)} packs" if packs else ""
     print(
-        f"compare: {len(run_dirs)} run{'s' if len(run_dirs) > 1 else ''} on {where}; a line per evaluation "
+        f"compare: {len(flat)} run{'s' if len(flat) > 1 else ''}{packed} on {where}; a line per evaluation "
         "below, each run's training log in runs/NAME/seed_S/stdout.log",
         flush=True,
     )
-    with ProgressReporter(run_dirs):
+    with ProgressReporter(flat):
         _run_grid(run_dirs, backend, address, num_cpus, max_retries, threads)
 
 
@@ -116,13 +120,18 @@ class _Workers:
 
 
 def _run_grid(
-    run_dirs: Sequence[str], backend: str, address: str | None, num_cpus: int | None, max_retries: int, threads: int
+    run_dirs: Sequence[str | Sequence[str]],
+    backend: str,
+    address: str | None,
+    num_cpus: int | None,
+    max_retries: int,
+    threads: int,
 ) -> None:
     """The body of :func:`run_grid`, without the progress lines."""
     if backend == "local":
         workers = _Workers()
 
-        def with_retries(run_dir: str) -> str:
+        def with_retries(run_dir: str | Sequence[str]) -> str:
             for attempt in range(max_retries + 1):
                 try:
                     return _execute(run_dir, workers)
@@ -169,9 +178,13 @@ def _run_grid(
             ray.shutdown()
 
 
-def _execute(run_dir: str, workers: _Workers | None = None) -> str:
-    """One attempt of a run, in a fresh Python process; raises if the process does not succeed
-    (:class:`Interrupted` if it was stopped by Ctrl-C). ``workers``: the local pool's, which starts it."""
+def _execute(job: str | Sequence[str], workers: _Workers | None = None) -> str:
+    """One attempt of a run (or of a pack of runs, a list of folders), in a fresh Python process; raises if the
+    process does not succeed (:class:`Interrupted` if it was stopped by Ctrl-C). ``workers``: the local pool's,
+    which starts it. A run's output goes to its ``stdout.log``; a pack's process writes each seed's training log
+    there and its own output to ``pack_seed_A-B.log`` beside the runs."""
+    dirs = [job] if isinstance(job, str) else list(job)
+    run_dir = dirs[0]
     threads = json.loads((Path(run_dir) / "spec.json").read_text()).get("threads", 1)
     python_path = os.pathsep.join([str(PACKAGE_ROOT), os.environ.get("PYTHONPATH", "")])
     env = {
@@ -181,8 +194,12 @@ def _execute(run_dir: str, workers: _Workers | None = None) -> str:
         "PYTHONUNBUFFERED": "1",
         NODE_VARIABLE: _node_name(),
     }
-    command = [sys.executable, "-m", "sb3_tdmpc_pc2.experiments.compare", "--worker", run_dir]
-    with open(Path(run_dir) / "stdout.log", "a") as log:
+    command = [sys.executable, "-m", "sb3_tdmpc_pc2.experiments.compare", "--worker", *dirs]
+    names = [Path(path).name.removeprefix("seed_") for path in dirs]
+    log_path = (
+        Path(run_dir) / "stdout.log" if len(dirs) == 1 else Path(run_dir).parent / f"pack_seed_{'-'.join(names)}.log"
+    )
+    with open(log_path, "a") as log:
         if workers is None:
             code = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=env).returncode
         else:
@@ -191,10 +208,11 @@ def _execute(run_dir: str, workers: _Workers | None = None) -> str:
                 code = process.wait()
             finally:
                 workers.finished(process)
+    what = f"run {run_dir}" if len(dirs) == 1 else f"pack {', '.join(dirs)}"
     if code in (INTERRUPTED, -signal.SIGINT):
-        raise Interrupted(f"run {run_dir} was interrupted (Ctrl-C)")
+        raise Interrupted(f"{what} was interrupted (Ctrl-C)")
     if code != 0:
-        raise RuntimeError(f"run {run_dir} exited with code {code} (see its stdout.log)")
+        raise RuntimeError(f"{what} exited with code {code} (see {log_path})")
     return run_dir
 
 

@@ -56,7 +56,7 @@ from sb3_tdmpc_pc2.experiments.backends import INTERRUPTED, default_threads, run
 from sb3_tdmpc_pc2.experiments.configs import _entry, check_env, resolve_algos
 from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
 from sb3_tdmpc_pc2.experiments.report import report
-from sb3_tdmpc_pc2.experiments.run import RunSpec, plan_run, prepare_run, run
+from sb3_tdmpc_pc2.experiments.run import RunSpec, plan_run, prepare_run, run, run_pack, why_not_packed
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -105,6 +105,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         default=[],
         help="also tabulate the results at these steps (e.g. 25000 50000 100000)",
     )
+    parser.add_argument(
+        "--pack",
+        type=positive_int,
+        default=1,
+        help="seeds per process: each algorithm's seeds run P at a time as one computation (packed seeds; "
+        "TD-MPC family only, others run unpacked); 1: a process per run",
+    )
     parser.add_argument("--device", default="auto")
     # Testing: "NAME:SEED:STEP" kills that run's process (SIGKILL) when it reaches STEP, on its first attempt.
     parser.add_argument("--fault-at", default=None, help=argparse.SUPPRESS)
@@ -127,6 +134,29 @@ def default_eval_freqs(run_dirs: Sequence[Path], timesteps: int) -> dict[Path, i
     return {run_dir: stored.get(run_dir, fallback) for run_dir in run_dirs}
 
 
+def pack_runs(specs: Sequence[RunSpec], to_run: Sequence[str], pack: int) -> list[str | list[str]]:
+    """The grid's jobs: each run folder of ``to_run`` alone, or with ``pack`` > 1 each algorithm's runs ``pack`` at
+    a time (a list of folders: one process, :func:`~sb3_tdmpc_pc2.experiments.run.run_pack`); runs that cannot be
+    packed are said so and stay alone."""
+    if pack == 1:
+        return list(to_run)
+    jobs: list[str | list[str]] = []
+    by_name: dict[str, list[str]] = {}
+    for spec in specs:
+        if spec.run_dir not in to_run:
+            continue
+        reason = why_not_packed(spec)
+        if reason is None:
+            by_name.setdefault(spec.name, []).append(spec.run_dir)
+            continue
+        if spec.seed == 0:
+            print(f"compare: --pack {pack}: the runs of {spec.name} run unpacked: {reason}", flush=True)
+        jobs.append(spec.run_dir)
+    for run_dirs in by_name.values():
+        jobs.extend(run_dirs[start : start + pack] for start in range(0, len(run_dirs), pack))
+    return [job[0] if isinstance(job, list) and len(job) == 1 else job for job in jobs]
+
+
 def main(argv: Sequence[str] | None = None) -> str:
     """Run the grid (finished runs are skipped, extended or refused) and write the report; return the Markdown.
 
@@ -135,7 +165,11 @@ def main(argv: Sequence[str] | None = None) -> str:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--worker"]:
         try:
-            run(RunSpec(**json.loads((Path(argv[1]) / "spec.json").read_text())))
+            specs = [RunSpec(**json.loads((Path(run_dir) / "spec.json").read_text())) for run_dir in argv[1:]]
+            if len(specs) == 1:
+                run(specs[0])
+            else:
+                run_pack(specs)
         except KeyboardInterrupt:  # recorded in run.json; the driver does not retry this exit code
             raise SystemExit(INTERRUPTED) from None
         return ""
@@ -182,7 +216,9 @@ def main(argv: Sequence[str] | None = None) -> str:
             prepare_run(spec)
             to_run.append(spec.run_dir)
     if to_run:
-        run_grid(to_run, args.backend, args.address, args.num_cpus, args.max_retries, threads)
+        run_grid(
+            pack_runs(specs, to_run, args.pack), args.backend, args.address, args.num_cpus, args.max_retries, threads
+        )
     text = report(
         out,
         args.env,

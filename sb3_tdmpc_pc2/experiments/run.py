@@ -9,20 +9,25 @@ grid runs; :func:`run` is what the run's process executes, from its last checkpo
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import pickle
 import signal
 import socket
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from sb3_tdmpc_pc2.atomic import write_atomically
 from sb3_tdmpc_pc2.experiments.configs import _raw_entry, _read_yaml
 from sb3_tdmpc_pc2.experiments.evaluations import BIAS_COLUMNS
 from sb3_tdmpc_pc2.saving import dump_replay_buffer, restore_replay_buffer
+
+if TYPE_CHECKING:
+    from sb3_tdmpc_pc2.lockstep import Lockstep
 
 TDMPC_ALGOS = ("tdmpcpc2", "tdmpc2")
 #: A run's progress, rewritten at its start and at each evaluation: attempt, start_step, started (wall-clock),
@@ -77,9 +82,13 @@ def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | N
     return hyperparams, manager.n_envs, normalize
 
 
-def run(spec: RunSpec) -> None:
+def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> None:
     """Train one (algo, env, seed) to ``spec.timesteps``, resuming from its checkpoint; write the
-    evaluations, the final checkpoint and model, and ``run.json``."""
+    evaluations, the final checkpoint and model, and ``run.json``.
+
+    :param pack: the :class:`~sb3_tdmpc_pc2.lockstep.Lockstep` this run is seed ``seed_index`` of (its model's
+        plans and updates run with the other seeds'; :func:`run_pack` passes them), or ``None`` alone
+    """
     run_dir, ckpt_dir = Path(spec.run_dir), Path(spec.run_dir) / "checkpoint"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     info_path, eval_path = run_dir / "run.json", run_dir / "evaluations.csv"
@@ -89,7 +98,7 @@ def run(spec: RunSpec) -> None:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger, configure
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize, sync_envs_normalization
 
@@ -123,6 +132,8 @@ def run(spec: RunSpec) -> None:
     else:
         model = ALGOS[spec.algo](env=env, seed=spec.seed, device=spec.device, **hyperparams)
         start = 0
+    if pack is not None:
+        pack.join(seed_index, model)
     tdmpc = spec.algo in TDMPC_ALGOS
     columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if tdmpc else ())]
     rows = (
@@ -131,10 +142,17 @@ def run(spec: RunSpec) -> None:
     eval_path.write_text("\n".join([",".join(columns), *rows]) + "\n")  # drop evaluations after the checkpoint
     began = time.time()
     node = os.environ.get(NODE_VARIABLE, socket.gethostname())
-    attempt = {"start_step": start, "end_step": start, "seconds": 0.0, "node": node}
+    attempt: dict[str, Any] = {"start_step": start, "end_step": start, "seconds": 0.0, "node": node}
+    if pack is not None:
+        attempt["pack"] = {"size": pack.size, "index": seed_index, "runs": pack.names}
     info["attempts"].append(attempt)
-    # SB3's logger to stdout (the run's stdout.log): the rollout/ and train/ metrics, and eval/ at evaluations.
-    model.set_logger(configure(str(run_dir), ["stdout"]))
+    # SB3's logger to stdout (the run's stdout.log): the rollout/ and train/ metrics, and eval/ at evaluations. A
+    # pack's process has one stdout for its seeds, so each seed writes its own stdout.log.
+    if pack is None:
+        model.set_logger(configure(str(run_dir), ["stdout"]))
+    else:
+        log_file = (run_dir / "stdout.log").open("a", buffering=1)
+        model.set_logger(Logger(str(run_dir), [HumanOutputFormat(log_file)]))
     progress: dict[str, Any] = {
         "attempt": len(info["attempts"]),
         "start_step": start,
@@ -246,7 +264,8 @@ def run(spec: RunSpec) -> None:
         callback.finish()
         save_info(model.num_timesteps, done=True)
     except KeyboardInterrupt:  # Ctrl-C: the attempt is recorded as interrupted, at its last checkpoint
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second one must not cut this record short
+        if threading.current_thread() is threading.main_thread():  # a pack's seeds run in threads of their own
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second one must not cut this record short
         attempt["interrupted"] = True
         write_atomically(info_path, lambda file: file.write(json.dumps(info, indent=1).encode()))
         print(
@@ -255,6 +274,55 @@ def run(spec: RunSpec) -> None:
             flush=True,
         )
         raise
+
+
+def start_step(spec: RunSpec) -> int | None:
+    """The step a run resumes from (its checkpoint's, 0 for a new run), or ``None`` for a finished run."""
+    run_dir = Path(spec.run_dir)
+    info_path, checkpoint = run_dir / "run.json", run_dir / "checkpoint" / "checkpoint.json"
+    if info_path.exists() and json.loads(info_path.read_text()).get("done"):
+        return None
+    return int(json.loads(checkpoint.read_text())["timesteps"]) if checkpoint.exists() else 0
+
+
+def why_not_packed(spec: RunSpec) -> str | None:
+    """Why ``spec``'s run cannot be a seed of a pack (``None`` when it can)."""
+    if spec.algo not in TDMPC_ALGOS:
+        return f"{spec.algo} is not of the TD-MPC family (packing applies to {' and '.join(TDMPC_ALGOS)})"
+    if float(spec.hyperparams.get("nominal_policy_prob", 0) or 0) != 0:
+        return "nominal_policy_prob is not 0 (episodes collected by pi take no plan, so the seeds would not line up)"
+    return None
+
+
+def pack_groups(specs: list[RunSpec]) -> list[list[RunSpec]]:
+    """The unfinished runs of ``specs`` in groups that can run as one pack (same start step, each packable), in
+    order; a run that cannot be packed, or starts at a step no other does, is a group of its own."""
+    groups: dict[Any, list[RunSpec]] = {}
+    for spec in specs:
+        step = start_step(spec)
+        if step is None:
+            continue
+        key = (step, spec.timesteps) if why_not_packed(spec) is None else ("alone", spec.run_dir)
+        groups.setdefault(key, []).append(spec)
+    return list(groups.values())
+
+
+def run_pack(specs: list[RunSpec]) -> None:
+    """Train the runs of ``specs`` (one algorithm and config, seeds differing) as packs in this process: each run's
+    folder, files, checkpoints and resume exactly as :func:`run`'s; runs resuming from different steps form packs
+    of their own (one after another), and a run that cannot be packed (:func:`why_not_packed`) runs alone."""
+    from sb3_tdmpc_pc2.lockstep import Lockstep
+
+    for group in pack_groups(specs):
+        if len(group) == 1:
+            reason = why_not_packed(group[0])
+            if reason is not None and len(specs) > 1:
+                print(f"compare: {Path(group[0].run_dir).name} of {group[0].name} runs unpacked: {reason}", flush=True)
+            run(group[0])
+            continue
+        names = [f"{spec.name}/{Path(spec.run_dir).name}" for spec in group]
+        lockstep = Lockstep(len(group), seed=group[0].seed, names=names)
+        lockstep.run([functools.partial(run, spec, lockstep, index) for index, spec in enumerate(group)])
 
 
 def plan_run(spec: RunSpec) -> str:
