@@ -7,16 +7,17 @@ from a model's.
 from __future__ import annotations
 
 from numbers import Integral, Real
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-if TYPE_CHECKING:
-    from sb3_tdmpc_pc2.algorithm import TDMPCPC2
-
+#: What the checks read the hyperparameters from: a :class:`~sb3_tdmpc_pc2.algorithm.TDMPCPC2` (or anything with
+#: its attributes). Not imported, not even for type checking: ``algorithm`` imports this module, and the
+#: dependencies run one way.
+Hyperparameters = Any
 
 #: The hyperparameters that are integers (``None`` allowed for the second group): ``bool`` is not one here.
 INTEGER_HYPERPARAMETERS = tuple(
@@ -31,7 +32,7 @@ FLOAT_HYPERPARAMETERS = tuple(
 OPTIONAL_FLOAT_HYPERPARAMETERS = ("discount",)
 
 
-def _type_error(model: TDMPCPC2) -> str | None:
+def _type_error(model: Hyperparameters) -> str | None:
     """What is wrong with the first hyperparameter of the wrong type (``"num_samples must be an int, got '64' (a
     str)"``), or ``None``."""
 
@@ -57,7 +58,7 @@ def _type_error(model: TDMPCPC2) -> str | None:
     return None
 
 
-def check_hyperparameters(model: TDMPCPC2) -> None:
+def check_hyperparameters(model: Hyperparameters) -> None:
     """Refuse hyperparameters of the wrong type or out of their range, naming the value and the type or range.
 
     :raises TypeError: for the first one of the wrong type (checked before the ranges)
@@ -97,7 +98,7 @@ def check_hyperparameters(model: TDMPCPC2) -> None:
         (model.discount is None or 0 <= model.discount <= 1, f"discount must be in [0, 1], got {model.discount}"),
         (model.pretrain_steps is None or model.pretrain_steps >= 0, "pretrain_steps must be >= 0"),
         (
-            model.num_threads in ("auto", None) or model.num_threads >= 1,  # type: ignore[operator]  # an int here
+            model.num_threads in ("auto", None) or model.num_threads >= 1,
             f"num_threads must be 'auto', None or >= 1, got {model.num_threads!r}",
         ),
     ]

@@ -28,20 +28,22 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import io
 import json
 import os
 import runpy
 import sys
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-from unittest import mock
 
 import optuna
 
 import envs  # noqa: F401  (registers the Gymnasium IDs)
 from sb3_tdmpc_pc2.algorithm import TDMPC2, TDMPCPC2
+from sb3_tdmpc_pc2.config_files import INSTALLED_CONFIGS as INSTALLED_CONFIGS  # re-exported: its old home
+from sb3_tdmpc_pc2.config_files import config_dir, raw_entry, read_yaml, resolve_config_path
 from sb3_tdmpc_pc2.keywords import UnknownKeywordError
 from sb3_tdmpc_pc2.presets import choose_threads
 
@@ -51,22 +53,8 @@ if TYPE_CHECKING:
     Objective = Callable[[ExperimentManager, optuna.Trial], float]
 
 
-#: Where a (non-editable) ``pip install`` puts ``zoo_configs/``, under its prefix (setup.cfg's ``data_files``).
-INSTALLED_CONFIGS = Path("share", "sb3_tdmpc_pc2", "zoo_configs")
-
-
-def _config_dir() -> Path:
-    """``SB3_TDMPC_ZOO_CONFIGS`` if set, else the checkout's ``zoo_configs/`` (an editable install), else the copy
-    that ``pip install`` puts under ``<prefix>/share/sb3_tdmpc_pc2/zoo_configs``."""
-    if "SB3_TDMPC_ZOO_CONFIGS" in os.environ:
-        return Path(os.environ["SB3_TDMPC_ZOO_CONFIGS"])
-    checkout = Path(__file__).resolve().parent.parent / "zoo_configs"
-    installed = Path(sys.prefix) / INSTALLED_CONFIGS
-    return checkout if checkout.is_dir() or not installed.is_dir() else installed
-
-
 #: The folder of our rl-zoo3 hyperparameter files (``{algo}.yml``).
-CONFIG_DIR = _config_dir()
+CONFIG_DIR = config_dir()
 #: rl-zoo3's scripts, with what each does.
 SCRIPTS = {
     "train": "train an agent (hyperparameters from zoo_configs/ALGO.yml), or tune them with --optimize",
@@ -199,9 +187,23 @@ def register() -> None:
 
 
 def with_default_config(args: Sequence[str]) -> list[str]:
-    """``args`` of ``train`` with ``--conf-file zoo_configs/{algo}.yml`` appended if none was given."""
+    """``args`` of ``train`` with ``--conf-file zoo_configs/{algo}.yml`` appended if none was given; a given relative
+    path that is not there from the working directory is looked for in the installed copy too
+    (:func:`~sb3_tdmpc_pc2.config_files.resolve_config_path`).
+
+    :raises SystemExit: for a ``--conf-file`` found nowhere, naming the places looked
+    """
     args = list(args)
-    if any(a in ("-conf", "--conf-file") or a.startswith("--conf-file=") for a in args):
+    found = _conf_file(args)
+    if found is not None:
+        index, value = found
+        try:
+            path = str(resolve_config_path(value))
+        except ValueError as error:
+            raise SystemExit(f"zoo: error: {error}") from None
+        args[index] = path if args[index] == value else f"--conf-file={path}"
+        return args
+    if any(a in ("-conf", "--conf-file") for a in args):  # the flag without a value: rl-zoo3's own error
         return args
     parser = argparse.ArgumentParser(add_help=False)
     parser.add_argument("--algo", default="ppo")  # rl-zoo3's default
@@ -234,14 +236,12 @@ def resolve_variant(args: Sequence[str], folder: Path) -> list[str]:
     """
     import yaml
 
-    from sb3_tdmpc_pc2.experiments.configs import _raw_entry, _read_yaml
-
     args = list(args)
     found = _conf_file(args)
     if found is None or not found[1].endswith((".yml", ".yaml")) or not Path(found[1]).is_file():
         return args
     config = Path(found[1])
-    data = _read_yaml(config)
+    data = read_yaml(config)
     if data.get("base") is None:
         return args
     parser = argparse.ArgumentParser(add_help=False)
@@ -251,10 +251,10 @@ def resolve_variant(args: Sequence[str], folder: Path) -> list[str]:
     if data.get("algo", known.algo) != known.algo:
         raise SystemExit(f"zoo: error: {config} is a variant of algo {data['algo']}: pass --algo {data['algo']}.")
     try:
-        entry = _raw_entry(config, known.env)
+        entry = raw_entry(config, known.env)
     except ValueError as missing:
         try:
-            entry = _raw_entry(config, "default")
+            entry = raw_entry(config, "default")
         except ValueError:
             raise SystemExit(f"zoo: error: {missing}") from missing
     resolved = folder / config.name
@@ -290,15 +290,17 @@ def main(argv: Sequence[str] | None = None) -> None:
         if "--no-render" not in args and not _has_display():
             print("No display: running without rendering (--no-render); record_video saves videos instead.")
             args = [*args, "--no-render"]
-    else:  # rl-zoo3's record_video is a script without a function, and has no --num-threads
+    else:  # rl-zoo3's record_video is a script without a function, and has no --num-threads: taken off here
+        wants_help = any(a in ("-h", "--help") for a in args)
 
         def run() -> None:
-            with _with_num_threads():
-                runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+            _record_video(wants_help)
 
     num_threads = pop_num_threads(args)[1]
     if num_threads is not None and num_threads > 0:
         choose_threads(num_threads)  # rl-zoo3 sets it too (not record_video's): as the user's, even at torch's default
+    if script == "record_video":
+        args = pop_num_threads(args)[0]
 
     saved_argv = sys.argv
     sys.argv = [f"{Path(sys.argv[0]).name} {script}", *args]
@@ -311,20 +313,20 @@ def main(argv: Sequence[str] | None = None) -> None:
         resolved.cleanup()
 
 
-@contextlib.contextmanager
-def _with_num_threads() -> Iterator[None]:
-    """Within the block, an ``argparse`` parser gains ``--num-threads`` as it parses (rl-zoo3's ``record_video``
-    script builds its parser inside ``if __name__ == "__main__"``, where nothing else reaches it), so its
-    ``--help`` lists the flag that :func:`main` reads."""
-    parse_args = argparse.ArgumentParser.parse_args
-
-    def with_flag(self: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> Any:
-        with contextlib.suppress(argparse.ArgumentError):  # it has one already
-            self.add_argument("--num-threads", help=NUM_THREADS_HELP, default=-1, type=int)
-        return parse_args(self, *args, **kwargs)
-
-    with mock.patch.object(argparse.ArgumentParser, "parse_args", with_flag):
-        yield
+def _record_video(wants_help: bool) -> None:
+    """Run rl-zoo3's ``record_video`` script on ``sys.argv`` (without ``--num-threads``, which :func:`main` took off
+    and applied). Its parser is built inside ``if __name__ == "__main__"``, where nothing reaches it, so for
+    ``--help`` its help is captured and the flag's line added."""
+    if not wants_help:
+        runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+        return
+    text = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(text):
+            runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+    finally:
+        print(text.getvalue().rstrip("\n"))
+        print(f"  --num-threads NUM_THREADS\n                        {NUM_THREADS_HELP} (added by sb3_tdmpc_pc2.zoo)")
 
 
 def _hyperparameter_sources(args: Sequence[str]) -> str:

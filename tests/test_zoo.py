@@ -70,7 +70,10 @@ def test_configs_cover_every_registered_env():
 
 def test_default_config_unless_given(monkeypatch):
     assert with_default_config(["--algo", "sac", "--env", ENV])[-2:] == ["--conf-file", str(CONFIG_DIR / "sac.yml")]
-    assert with_default_config(["--algo", "sac", "-conf", "x.yml"]) == ["--algo", "sac", "-conf", "x.yml"]
+    given = ["--algo", "sac", "-conf", str(CONFIG_DIR / "sac.yml")]
+    assert with_default_config(given) == given
+    with pytest.raises(SystemExit, match="x.yml: no such file. Looked in"):  # found nowhere: the places looked
+        with_default_config(["--algo", "sac", "-conf", "x.yml"])
     assert with_default_config(["--algo", "a2c"]) == ["--algo", "a2c"]  # no file of ours: rl-zoo3's default
     monkeypatch.setattr("sb3_tdmpc_pc2.zoo.CONFIG_DIR", Path("/nonexistent"))
     with pytest.raises(SystemExit, match="SB3_TDMPC_ZOO_CONFIGS"):

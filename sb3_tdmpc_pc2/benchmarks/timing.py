@@ -12,12 +12,19 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import torch as th
 
-if TYPE_CHECKING:
-    from sb3_tdmpc_pc2.benchmarks.probes import MatmulProbe
+
+class Probe(Protocol):
+    """What :func:`time_with_probe` needs of a probe (:class:`~sb3_tdmpc_pc2.benchmarks.probes.MatmulProbe`): its
+    device, and a call that measures GFLOP/s. A protocol, so that this module imports nothing of ``probes``, which
+    imports :func:`_sync` from here."""
+
+    device: th.device
+
+    def __call__(self) -> float: ...
 
 
 def _sync(device: th.device) -> None:
@@ -38,7 +45,7 @@ class Timing(NamedTuple):
         return (self.best_s if best else self.median_s) * self.probe_gflops * 1e9 / flops
 
 
-def time_with_probe(fn: Callable[[], Any], probe: MatmulProbe, repeats: int, warmup: int) -> Timing:
+def time_with_probe(fn: Callable[[], Any], probe: Probe, repeats: int, warmup: int) -> Timing:
     """Time ``fn`` ``repeats`` times after ``warmup`` calls, probing matmul throughput after every timed run."""
     for _ in range(warmup):
         fn()

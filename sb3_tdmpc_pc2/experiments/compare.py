@@ -52,6 +52,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sb3_tdmpc_pc2.config_files import resolve_config_path
 from sb3_tdmpc_pc2.experiments.backends import INTERRUPTED, default_threads, run_grid
 from sb3_tdmpc_pc2.experiments.configs import _entry, check_env, resolve_algos
 from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
@@ -142,10 +143,11 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
     from sb3_tdmpc_pc2.zoo import CONFIG_DIR
 
+    conf_dir = resolve_config_path(args.conf_dir, "--conf-dir", kind="folder") if args.conf_dir else CONFIG_DIR
     check_env(args.env)
     if args.reference is not None:
         check_reference(args.reference, args.env)
-    algos = resolve_algos(args.algos, args.conf_dir or CONFIG_DIR)
+    algos = resolve_algos(args.algos, conf_dir)
     out = args.out or Path("compare") / args.env
     run_dirs = {(name, seed): out / "runs" / name / f"seed_{seed}" for name in algos for seed in range(args.seeds)}
     eval_freqs = default_eval_freqs(list(run_dirs.values()), args.timesteps)

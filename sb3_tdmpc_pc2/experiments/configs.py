@@ -12,6 +12,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sb3_tdmpc_pc2.config_files import raw_entry as _raw_entry
+from sb3_tdmpc_pc2.config_files import read_yaml as _read_yaml
+from sb3_tdmpc_pc2.config_files import same_env_key
+
+__all__ = ["_raw_entry", "_read_yaml", "check_env", "resolve_algos", "same_env_key"]
+
 
 def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, Path]]:
     """``{NAME: (algorithm, config file)}`` for the ``--algos`` entries.
@@ -45,30 +51,6 @@ def resolve_algos(names: Sequence[str], conf_dir: Path) -> dict[str, tuple[str, 
     return resolved
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
-    import yaml
-
-    return yaml.load(path.read_text(), Loader=yaml.UnsafeLoader) or {}
-
-
-def _raw_entry(config: Path, env: str) -> dict[str, Any]:
-    """The config's entry for ``env``; for a derived variant, the base's entry with the variant's keys set."""
-    data = _read_yaml(config)
-    if data.get("base") is not None:
-        base = config.parent / data["base"]
-        if not base.is_file():
-            raise ValueError(f"{config} derives from base: {data['base']}, but there is no {base}.")
-        entry = dict(_raw_entry(base, env))
-        entry.update(data.get("hyperparams") or {})
-        return entry
-    if env in data:
-        return data[env]
-    same = same_env_key(env, data)
-    if same is None:
-        raise ValueError(f"{config} has no entry for {env}: add one (e.g. `{env}: {{<<: *default}}`).")
-    return data[same]
-
-
 def check_env(env: str) -> None:
     """Refuse an ``--env`` that is not a registered Gymnasium ID, naming the closest registered ones.
 
@@ -95,27 +77,6 @@ def check_env(env: str) -> None:
             f"--env {env}: no such environment ID{hint} `python -c 'import envs; print(envs.list_envs())'` lists "
             "the project's IDs (DeepMind Control and H1-hand); Gymnasium's own IDs work too."
         ) from None
-
-
-def same_env_key(env: str, data: dict[str, Any]) -> str | None:
-    """The key of ``data`` that is ``env`` under another registered name (an alias: the same entry point, keyword
-    arguments and episode length in Gymnasium's registry, e.g. ``h1hand-sit-simple`` and ``h1hand-sit_simple``);
-    ``None`` when there is none, or ``env`` is not registered."""
-    import gymnasium as gym
-
-    import envs  # noqa: F401 - registers the project's IDs
-
-    def identity(spec: Any) -> tuple[Any, ...]:
-        return (spec.entry_point, json.dumps(spec.kwargs, sort_keys=True, default=repr), spec.max_episode_steps)
-
-    try:
-        wanted = identity(gym.spec(env.rpartition(":")[2]))
-    except gym.error.Error:
-        return None
-    same = [
-        key for key in data if isinstance(key, str) and key in gym.registry and identity(gym.registry[key]) == wanted
-    ]
-    return same[0] if same else None
 
 
 def _entry(config: Path, env: str) -> dict[str, Any]:

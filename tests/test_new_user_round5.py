@@ -1,0 +1,185 @@
+"""Issue 39, the newcomer's fifth round: what a new user hit, each pinned by a test."""
+
+import ast
+from pathlib import Path
+
+import sb3_tdmpc_pc2
+
+PACKAGE = Path(sb3_tdmpc_pc2.__file__).resolve().parent
+
+
+# -------------------------------------------------------------------- 7: imports run one way
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Every import between the package's modules, function-level and ``if TYPE_CHECKING:`` ones included.
+
+    ``from PKG import NAME`` counts as an import of ``PKG.NAME`` where that is a module, else of ``PKG``;
+    the implicit import of a module's parent packages is left out (it would make every module a cycle with
+    ``sb3_tdmpc_pc2/__init__.py``)."""
+    modules = {_module_name(path): path for path in PACKAGE.rglob("*.py")}
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*anchor, *([base] if base else [])])
+                targets = [
+                    f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names
+                ]
+            graph[name].update(t for t in targets if t in modules and t != name)
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import cycles of ``graph`` (one path per strongly connected component of more than one module)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in sorted(graph[node]):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                top = stack.pop()
+                component.append(top)
+                if top == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return found
+
+
+def test_no_import_cycles_among_the_package_modules():
+    graph = _import_graph()
+    assert _cycles(graph) == []
+
+
+def test_the_algorithm_imports_neither_subpackage():
+    graph = _import_graph()
+    top = [name for name in graph if name.count(".") == 1 and not name.endswith(("experiments", "benchmarks"))]
+    aliases = {
+        "sb3_tdmpc_pc2.aggregate",
+        "sb3_tdmpc_pc2.benchmark",
+        "sb3_tdmpc_pc2.compare",
+        "sb3_tdmpc_pc2.profile_small",
+    }
+    leaks = {
+        name: sorted(t for t in graph[name] if t.startswith(("sb3_tdmpc_pc2.experiments", "sb3_tdmpc_pc2.benchmarks")))
+        for name in top
+        if name not in aliases
+    }
+    assert {name: found for name, found in leaks.items() if found} == {}
+
+
+def test_zoo_patches_nothing_through_unittest_mock():
+    tree = ast.parse((PACKAGE / "zoo.py").read_text())
+    imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+    imported |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    assert not any(name and name.startswith("unittest") for name in imported)
+
+
+# -------------------------------------------------------------------- 1: relative config paths, outside the clone
+def _installed_prefix(tmp_path, monkeypatch):
+    """A prefix whose ``share/sb3_tdmpc_pc2/zoo_configs`` is a copy of ours (a non-editable install's), with the
+    checkout's folder out of reach, and the working directory an empty folder outside the clone."""
+    import shutil
+    import sys
+
+    from sb3_tdmpc_pc2 import config_files
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    prefix = tmp_path / "prefix"
+    shutil.copytree(CONFIG_DIR, prefix / config_files.INSTALLED_CONFIGS)
+    monkeypatch.setattr(sys, "prefix", str(prefix))
+    monkeypatch.setenv("SB3_TDMPC_ZOO_CONFIGS", str(prefix / config_files.INSTALLED_CONFIGS))
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    return prefix
+
+
+def test_train_finds_a_documented_relative_conf_file_in_the_installed_copy(tmp_path, monkeypatch):
+    import sys
+
+    import rl_zoo3.train
+
+    from sb3_tdmpc_pc2.zoo import main
+
+    prefix = _installed_prefix(tmp_path, monkeypatch)
+    seen = {}
+    monkeypatch.setattr(rl_zoo3.train, "train", lambda: seen.setdefault("argv", list(sys.argv)))
+    conf = "zoo_configs/cpu_small/tdmpcpc2.yml"
+    main(["train", "--algo", "tdmpcpc2", "--env", "cartpole-swingup", "--conf-file", conf])
+    given = Path(seen["argv"][seen["argv"].index("--conf-file") + 1])
+    assert given.is_file() and given.resolve() == (prefix / "share" / "sb3_tdmpc_pc2" / conf).resolve()
+
+
+def test_a_conf_file_found_nowhere_names_both_places_looked(tmp_path, monkeypatch):
+    import pytest
+
+    from sb3_tdmpc_pc2.zoo import main
+
+    prefix = _installed_prefix(tmp_path, monkeypatch)
+    with pytest.raises(SystemExit) as error:
+        main(["train", "--algo", "tdmpcpc2", "--env", "cartpole-swingup", "--conf-file", "zoo_configs/nope.yml"])
+    message = str(error.value)
+    assert str(tmp_path / "work" / "zoo_configs" / "nope.yml") in message
+    assert str(prefix / "share" / "sb3_tdmpc_pc2" / "zoo_configs" / "nope.yml") in message
+
+
+def test_compare_finds_a_documented_relative_conf_dir_in_the_installed_copy(tmp_path, monkeypatch):
+    import pytest
+
+    from sb3_tdmpc_pc2.experiments import compare
+
+    _installed_prefix(tmp_path, monkeypatch)
+    seen = {}
+
+    def stop(names, conf_dir):
+        seen["conf_dir"] = conf_dir
+        raise SystemExit(0)
+
+    monkeypatch.setattr(compare, "resolve_algos", stop)
+    with pytest.raises(SystemExit):
+        compare.main(
+            ["--env", "Pendulum-v1", "--timesteps", "100", "--algos", "tdmpcpc2", "--conf-dir", "zoo_configs/cpu_small"]
+        )
+    assert (seen["conf_dir"] / "tdmpcpc2.yml").is_file()
+    with pytest.raises(ValueError, match="Looked in .*work/zoo_configs/small and in .*prefix/share"):
+        compare.main(
+            ["--env", "Pendulum-v1", "--timesteps", "100", "--algos", "tdmpcpc2", "--conf-dir", "zoo_configs/small"]
+        )
+
+
+def test_record_video_help_lists_num_threads(capsys):
+    import pytest
+
+    from sb3_tdmpc_pc2.zoo import main
+
+    with pytest.raises(SystemExit):
+        main(["record_video", "--help"])
+    out = capsys.readouterr().out
+    assert "--num-threads" in out and "--algo" in out
