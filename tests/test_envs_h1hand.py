@@ -350,9 +350,10 @@ def test_each_task_resets_and_steps(task):
     np.testing.assert_allclose(obs[:76], env.unwrapped.data.qpos[:76], rtol=1e-6, atol=1e-6)
 
 
-def test_aliases_and_no_upstream_style_ids():
+def test_aliases_and_upstream_style_ids():
     assert gym.spec("h1hand-sit-simple").kwargs["task"] == "sit_simple"
-    assert not any(i.startswith("h1hand-") and i.endswith("-v0") for i in gym.registry)
+    versioned = sorted(i for i in gym.registry if i.startswith("h1hand-") and i.endswith("-v0"))  # no upstream here
+    assert versioned == sorted(f"h1hand-{task}-v0" for task in h1hand.TASK_NAMES)
     before = dict(gym.registry)
     h1hand.register()
     assert dict(gym.registry) == before

@@ -183,3 +183,22 @@ def test_record_video_help_lists_num_threads(capsys):
         main(["record_video", "--help"])
     out = capsys.readouterr().out
     assert "--num-threads" in out and "--algo" in out
+
+
+# -------------------------------------------------------------------- 5: HumanoidBench's IDs
+def test_humanoidbench_v0_ids_of_all_14_tasks_are_our_envs():
+    import gymnasium as gym
+
+    from envs import h1hand
+
+    assert len(h1hand.TASK_NAMES) == 14
+    for task in h1hand.TASK_NAMES:
+        ours, theirs = gym.spec(f"h1hand-{task}"), gym.spec(f"h1hand-{task}-v0")
+        assert (theirs.entry_point, theirs.kwargs, theirs.max_episode_steps) == (
+            ours.entry_point,
+            ours.kwargs,
+            ours.max_episode_steps,
+        )
+    env = gym.make("h1hand-run-v0")
+    assert env.action_space.shape == (61,) and env.unwrapped.metadata["implementation"] == "sb3_tdmpc_pc2"
+    env.close()

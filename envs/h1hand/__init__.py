@@ -3,7 +3,9 @@
 Registers ``h1hand-<task>`` for the 14 tasks (``h1hand-run``, ``h1hand-sit_simple``, ... and hyphenated
 aliases such as ``h1hand-sit-simple``). These IDs are this project's implementation (spec kwarg and env
 metadata ``implementation="sb3_tdmpc_pc2"``). HumanoidBench's own package registers ``h1hand-<task>-v0``;
-if it is importable it is imported first, and its IDs keep working beside ours.
+if it is importable it is imported first, and its IDs keep working beside ours. Without it, ``h1hand-<task>-v0``
+(HumanoidBench's spelling, e.g. ``gym.make("h1hand-run-v0")``) is registered as ours too, the same env as
+``h1hand-<task>``.
 
 Gymnasium resolves an unversioned ID to the highest registered version of the same name, so with the
 upstream package present the short name would silently become upstream's ``-v0``. To keep ours the
@@ -64,8 +66,8 @@ def register() -> None:
         importlib.import_module(UPSTREAM_PACKAGE)
     for task in TASK_NAMES:
         names = {f"h1hand-{task}", f"h1hand-{task.replace('_', '-')}"}
-        if upstream:
-            names.add(f"h1hand-{task}-v1")
+        # HumanoidBench's own spelling, which its users write: ours where its package is absent, its own beside it
+        names.add(f"h1hand-{task}-v1" if upstream else f"h1hand-{task}-v0")
         for env_id in sorted(names):
             _add(env_id, task)
 
