@@ -202,3 +202,12 @@ def test_humanoidbench_v0_ids_of_all_14_tasks_are_our_envs():
     env = gym.make("h1hand-run-v0")
     assert env.action_space.shape == (61,) and env.unwrapped.metadata["implementation"] == "sb3_tdmpc_pc2"
     env.close()
+
+
+def test_the_short_h1hand_names_stay_themselves_beside_the_v0_ids(recwarn):
+    import gymnasium as gym
+
+    env = gym.make("h1hand-run")  # not resolved to the highest version, -v0, with Gymnasium's warning
+    assert env.spec.id == "h1hand-run"
+    assert not [w for w in recwarn if "versioned" in str(w.message)]
+    env.close()

@@ -46,7 +46,9 @@ def _upstream_available() -> bool:
     return importlib.util.find_spec(UPSTREAM_PACKAGE) is not None
 
 
-def _add(env_id: str, task: str) -> None:
+def _add(env_id: str, task: str, unversioned: bool = False) -> None:
+    """Register ``env_id`` as our env of ``task``; ``unversioned``: a versioned ID that Gymnasium does not count as
+    a version of the short name (see :func:`register`)."""
     if env_id in gym.registry:
         return
     spec = EnvSpec(
@@ -55,6 +57,10 @@ def _add(env_id: str, task: str) -> None:
         max_episode_steps=EPISODE_STEPS,
         kwargs={"task": task, "implementation": IMPLEMENTATION},
     )
+    if unversioned:
+        # Gymnasium resolves a short name to its highest version (with a warning, and that version's ID): the
+        # -v0 alias is the same env as the short name, which stays itself.
+        spec.version = None
     # Not gym.register(): it refuses an unversioned name when upstream's versioned one exists.
     gym.registry[env_id] = spec
 
@@ -66,10 +72,12 @@ def register() -> None:
         importlib.import_module(UPSTREAM_PACKAGE)
     for task in TASK_NAMES:
         names = {f"h1hand-{task}", f"h1hand-{task.replace('_', '-')}"}
-        # HumanoidBench's own spelling, which its users write: ours where its package is absent, its own beside it
-        names.add(f"h1hand-{task}-v1" if upstream else f"h1hand-{task}-v0")
+        if upstream:
+            names.add(f"h1hand-{task}-v1")
         for env_id in sorted(names):
             _add(env_id, task)
+        if not upstream:  # HumanoidBench's own spelling, which its users write: the same env as ours
+            _add(f"h1hand-{task}-v0", task, unversioned=True)
 
 
 def env_ids() -> list[str]:
