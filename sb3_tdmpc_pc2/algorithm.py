@@ -183,29 +183,38 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
     ) -> None:
         if env is None and not (isinstance(policy, type) or policy in self.policy_aliases):
             policy, env = "TDMPCPolicy", policy  # TDMPCPC2("h1hand-run") / TDMPCPC2(env)
-        super().__init__(
-            policy,  # type: ignore[arg-type]  # after the swap above: a policy name or class
-            env,  # type: ignore[arg-type]  # after the swap above: an env, an env ID or None
-            learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=0 if learning_starts is None else learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=0.99 if discount is None else discount,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            replay_buffer_class=replay_buffer_class or PlannerReplayBuffer,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            support_multi_env=True,
-            sde_support=False,
-            supported_action_spaces=None,
-        )
+        try:
+            super().__init__(
+                policy,  # type: ignore[arg-type]  # after the swap above: a policy name or class
+                env,  # type: ignore[arg-type]  # after the swap above: an env, an env ID or None
+                learning_rate,
+                buffer_size=buffer_size,
+                learning_starts=0 if learning_starts is None else learning_starts,
+                batch_size=batch_size,
+                tau=tau,
+                gamma=0.99 if discount is None else discount,
+                train_freq=train_freq,
+                gradient_steps=gradient_steps,
+                replay_buffer_class=replay_buffer_class or PlannerReplayBuffer,
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                policy_kwargs=policy_kwargs,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                verbose=verbose,
+                device=device,
+                seed=seed,
+                support_multi_env=True,
+                sde_support=False,
+                supported_action_spaces=None,
+            )
+        except AssertionError as error:  # SB3's bare assert on an unbounded Box: our message, with the fix
+            if "finite lower and upper bound" not in str(error) or not hasattr(self, "action_space"):
+                raise
+            try:
+                check_spaces(self.observation_space, self.action_space)
+            except ValueError as refused:
+                raise refused from None
+            raise
         self.discount, self.pretrain_steps = discount, pretrain_steps
         self.horizon, self.iterations, self.num_samples, self.num_elites = horizon, iterations, num_samples, num_elites
         self.num_pi_trajs, self.temperature, self.min_std, self.max_std = num_pi_trajs, temperature, min_std, max_std
@@ -484,6 +493,11 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfTDMPCPC2:
+        if total_timesteps < 0:
+            raise ValueError(
+                f"learn(total_timesteps={total_timesteps}): the number of env steps to train for must be >= 0 "
+                "(with reset_num_timesteps=False it counts on from model.num_timesteps). Pass a positive number."
+            )
         self._show_progress_bar = progress_bar  # the pretraining burst shows its own bar
         with torch_threads(self.policy.size, self.num_threads):
             return super().learn(
@@ -503,7 +517,18 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Plan with MPPI (``TDMPCPolicy.predict``: the state is the planner's warm start) on the threads of
-        ``num_threads``."""
+        ``num_threads``.
+
+        :raises ValueError: for an observation with NaN or inf (a planner fed one would return an action that
+            means nothing, as SB3's SAC refuses it too)
+        """
+        if isinstance(observation, np.ndarray) and observation.dtype.kind == "f" and not np.isfinite(observation).all():
+            where = np.argwhere(~np.isfinite(observation))[:5].tolist()
+            raise ValueError(
+                f"predict() got an observation with NaN or inf (at index {', '.join(map(str, where))}): the action "
+                "would mean nothing. Check the env's observations (or VecNormalize's statistics) before predict(); "
+                "stable_baselines3.common.vec_env.VecCheckNan(env, raise_exception=True) finds the step that made it."
+            )
         with torch_threads(self.policy.size, self.num_threads):
             return super().predict(observation, state, episode_start, deterministic)
 

@@ -120,7 +120,12 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
             "an algorithm such as DQN or PPO."
         )
     if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
-        raise ValueError(f"TDMPCPC2 needs a bounded action space, got {action_space}; rescale it to [-1, 1].")
+        raise ValueError(
+            f"TDMPCPC2 needs a bounded action space, got {action_space}: its actions are planned and squashed "
+            "within the bounds. Give the env's action space the finite bounds its actions really take (e.g. "
+            "Box(-2.0, 2.0, shape)), and, if you like, rescale it to [-1, 1] with "
+            "gymnasium.wrappers.RescaleAction(env, -1.0, 1.0)."
+        )
     if isinstance(observation_space, spaces.Dict):
         raise TypeError(
             "TDMPCPC2 takes flat vector observations, got a Dict observation space. Wrap the env in "

@@ -17,6 +17,9 @@ from typing import Any, TypeVar
 
 Init = TypeVar("Init", bound=Callable[..., None])
 
+#: Keywords of SB3's algorithms (SAC's) that ours name otherwise: ``{SB3's name: ours}``.
+RENAMED = {"gamma": "discount", "ent_coef": "entropy_coef"}
+
 
 class UnknownKeywordError(TypeError):
     """A keyword that a class does not take.
@@ -51,6 +54,9 @@ class UnknownKeywordError(TypeError):
                 subject = f"{owner} got an unknown key {key!r} in {container}"
             if home is not None:
                 parts.append(f"{subject}: it is a key of {home}; pass {home}=dict({key}=...).")
+            elif container is None and RENAMED.get(key) in self.valid:
+                ours = RENAMED[key]
+                parts.append(f"{subject}: {owner} calls SB3's {key!r} {ours!r}; pass {ours}=... instead.")
             elif container is not None and key in outer:
                 parts.append(f"{subject}: it is a keyword of {owner}; pass {key}=... itself, not in {container}.")
             elif self.suggestions[key]:

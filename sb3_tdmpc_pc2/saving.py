@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import copy
 import io
+import json
 import pathlib
 import pickle
+import re
+import zipfile
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
-from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.save_util import load_from_zip_file, open_path
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_tdmpc_pc2.atomic import write_atomically
@@ -59,6 +62,49 @@ def restore_replay_buffer(buffer: Any) -> None:
         full = np.zeros((buffer.buffer_size, *rows.shape[1:]), dtype=rows.dtype)
         full[: len(rows)] = rows
         setattr(buffer, key, full)
+
+
+def check_saved_model(path: str | pathlib.Path | io.BufferedIOBase, owner: str) -> None:
+    """Refuse, before SB3 tries to build it, a zip that is not a model ``owner`` can load: one without the ``data``
+    entry that ``save`` writes, or a model of an SB3 (or sb3-contrib) algorithm, named with the class that loads
+    it. A file that is not a zip, or a model of a policy of elsewhere (a subclass of ours), is left to SB3.
+
+    :raises ValueError: naming what the file is and how to load it
+    """
+    file = open_path(path, "r", verbose=0, suffix="zip")
+    start = file.tell()
+    try:
+        with zipfile.ZipFile(file) as archive:
+            names = archive.namelist()
+            data = archive.read("data").decode() if "data" in names else None
+    except zipfile.BadZipFile:
+        return
+    finally:
+        if isinstance(path, io.BufferedIOBase):
+            file.seek(start)
+        else:
+            file.close()
+    if data is None:
+        raise ValueError(
+            f"{path} holds no 'data' entry (it holds {', '.join(names) or 'nothing'}), which model.save() writes "
+            f"first: it is not a saved model. Load a file written by {owner}.save()."
+        )
+    policy = json.loads(data).get("policy_class")
+    module = policy.get("__module__", "") if isinstance(policy, dict) else ""
+    if not module.startswith(("stable_baselines3.", "sb3_contrib.")):
+        return
+    name = re.search(r"<function (\w+)\.__init__", str(policy.get("__init__", "")))
+    policy_name = f"{module}.{name.group(1) if name else '?'}"
+    package, algo = module.split(".")[:2]
+    if algo == "common":  # a policy shared by several algorithms (A2C's and PPO's ActorCriticPolicy)
+        raise ValueError(
+            f"{path} is a model of another SB3 algorithm (its policy is {policy_name}), not a {owner} model: load "
+            "it with the class that saved it."
+        )
+    raise ValueError(
+        f"{path} is a {algo.upper()} model (its policy is {policy_name}), not a {owner} model: load it with "
+        f"`from {package} import {algo.upper()}; {algo.upper()}.load(...)`."
+    )
 
 
 def _atomic_target(path: str | pathlib.Path, suffix: str) -> pathlib.Path:
@@ -136,6 +182,7 @@ class SavingMixin(_Algorithm):
         }
         if unknown := [key for key in kwargs if key not in valid]:
             raise UnknownKeywordError(f"{cls.__name__}.load", unknown, valid)
+        check_saved_model(path, cls.__name__)
         env = maybe_make_env(env, kwargs.get("verbose", 0)) if isinstance(env, str) else env
         try:
             model = super().load(path, env=env, **kwargs)

@@ -211,3 +211,81 @@ def test_the_short_h1hand_names_stay_themselves_beside_the_v0_ids(recwarn):
     assert env.spec.id == "h1hand-run"
     assert not [w for w in recwarn if "versioned" in str(w.message)]
     env.close()
+
+
+# -------------------------------------------------------------------- 3: bad inputs, each with a clear error
+def test_gamma_points_to_discount(tiny_kwargs):
+    import pytest
+
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    with pytest.raises(TypeError, match=r"'gamma'.*'discount'; pass discount=\.\.\. instead\.$"):
+        TDMPCPC2("Pendulum-v1", gamma=0.9, **tiny_kwargs)
+
+
+def test_an_unbounded_action_space_names_the_fix(tiny_kwargs):
+    import gymnasium as gym
+    import numpy as np
+    import pytest
+    from gymnasium import spaces
+
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    class Unbounded(gym.Env):
+        observation_space = spaces.Box(-1, 1, (3,))
+        action_space = spaces.Box(-np.inf, np.inf, (2,))
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(3, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(3, np.float32), 0.0, False, False, {}
+
+    with pytest.raises(ValueError, match="finite bounds.*RescaleAction"):
+        TDMPCPC2(Unbounded(), **tiny_kwargs)
+
+
+def test_learn_refuses_negative_timesteps(tiny_kwargs):
+    import pytest
+
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    model = TDMPCPC2("Pendulum-v1", **tiny_kwargs)
+    with pytest.raises(ValueError, match=r"total_timesteps=-5.*must be >= 0"):
+        model.learn(total_timesteps=-5)
+
+
+def test_predict_refuses_a_nan_observation(tiny_kwargs):
+    import numpy as np
+    import pytest
+
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    model = TDMPCPC2("Pendulum-v1", **tiny_kwargs)
+    with pytest.raises(ValueError, match=r"NaN or inf \(at index \[0\]\)"):
+        model.predict(np.array([np.nan, 0.0, 0.0], dtype=np.float32))
+    with pytest.raises(ValueError, match=r"NaN or inf \(at index \[1, 2\]\)"):
+        model.predict(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, np.inf]], dtype=np.float32))
+    model.predict(np.zeros(3, dtype=np.float32))  # a finite one is planned
+
+
+def test_load_names_a_sac_model_and_a_zip_without_data(tmp_path):
+    import io
+    import zipfile
+
+    import pytest
+    from stable_baselines3 import SAC
+
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+    SAC("MlpPolicy", "Pendulum-v1", buffer_size=100).save(tmp_path / "sac.zip")
+    with pytest.raises(ValueError, match=r"is a SAC model \(its policy is .*SACPolicy\).*SAC\.load"):
+        TDMPCPC2.load(tmp_path / "sac.zip")
+    with pytest.raises(ValueError, match="is a SAC model"):
+        TDMPCPC2.load(tmp_path / "sac")  # SB3's own ".zip" appended
+    with pytest.raises(ValueError, match="is a SAC model"):
+        TDMPCPC2.load(io.BytesIO((tmp_path / "sac.zip").read_bytes()))
+    with zipfile.ZipFile(tmp_path / "empty.zip", "w") as archive:
+        archive.writestr("notes.txt", "")
+    with pytest.raises(ValueError, match=r"holds no 'data' entry \(it holds notes.txt\).*TDMPCPC2.save"):
+        TDMPCPC2.load(tmp_path / "empty.zip")
