@@ -27,7 +27,7 @@ from sb3_tdmpc_pc2.checks import (
     check_spaces,
     find_episode_length,
 )
-from sb3_tdmpc_pc2.compile import mark_cache_warm
+from sb3_tdmpc_pc2.compile import announce_compiles, mark_cache_warm
 from sb3_tdmpc_pc2.keywords import checks_keywords
 from sb3_tdmpc_pc2.losses import resolve_policy_objective
 from sb3_tdmpc_pc2.math import episode_discount
@@ -499,7 +499,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
                 "(with reset_num_timesteps=False it counts on from model.num_timesteps). Pass a positive number."
             )
         self._show_progress_bar = progress_bar  # the pretraining burst shows its own bar
-        with torch_threads(self.policy.size, self.num_threads):
+        with torch_threads(self.policy.size, self.num_threads), announce_compiles(self.verbose >= 1):
             return super().learn(
                 total_timesteps=total_timesteps,
                 callback=callback,
@@ -529,7 +529,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
                 "would mean nothing. Check the env's observations (or VecNormalize's statistics) before predict(); "
                 "stable_baselines3.common.vec_env.VecCheckNan(env, raise_exception=True) finds the step that made it."
             )
-        with torch_threads(self.policy.size, self.num_threads):
+        with torch_threads(self.policy.size, self.num_threads), announce_compiles(self.verbose >= 1):
             return super().predict(observation, state, episode_start, deterministic)
 
     # ------------------------------------------------------------------ saving

@@ -5,6 +5,11 @@ dominate the small models a CPU can train, and removes most of the per-operator 
 Compiled code keeps its on-disk caches in ``TORCHINDUCTOR_CACHE_DIR`` (default
 ``/tmp/torchinductor_$USER``): a later process with the same shapes compiles in a fraction of the
 time. ``rm -rf /tmp/torchinductor_$USER`` clears them.
+
+A compile happens inside the first call of a compiled function (and again for new shapes): within
+:func:`announce_compiles` (``TDMPCPC2.learn`` and ``predict`` at ``verbose >= 1``) each one says when it starts and
+how long it took, and :func:`compile_seconds` counts their time, which the pretraining burst's estimate of the
+time left leaves out.
 """
 
 from __future__ import annotations
@@ -15,8 +20,9 @@ import hashlib
 import os
 import pathlib
 import shutil
+import time
 import warnings
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterator
 from typing import Any, TypeVar
 
 import torch as th
@@ -51,6 +57,40 @@ def mark_cache_warm(signature: Hashable) -> None:
         marker.touch()
     except OSError:
         pass
+
+
+#: Whether compiles are announced (:func:`announce_compiles`), and the seconds of the calls that compiled.
+_ANNOUNCE = [False]
+_COMPILE_SECONDS = [0.0]
+#: What the compiled functions are, for the announcements.
+_LABELS = {
+    "planned_action": "the planner",
+    "_fused_update": "the update",
+    "world_model_loss": "the world-model loss",
+}
+
+
+@contextlib.contextmanager
+def announce_compiles(enabled: bool = True) -> Iterator[None]:
+    """Within the block (when ``enabled``), each compile prints a line when it starts (the first call of a compiled
+    function) and one with the seconds it took (also for a recompile, at new shapes)."""
+    before = _ANNOUNCE[0]
+    _ANNOUNCE[0] = enabled
+    try:
+        yield
+    finally:
+        _ANNOUNCE[0] = before
+
+
+def compile_seconds() -> float:
+    """Seconds spent in calls that compiled (each compiled function's first call, and the calls that compiled
+    again) in this process so far: what to leave out of a rate measured over calls."""
+    return _COMPILE_SECONDS[0]
+
+
+def _graphs_compiled() -> int:
+    """Dynamo's count of the graphs it compiled in this process."""
+    return int(th._dynamo.utils.counters["stats"]["unique_graphs"])
 
 
 def cxx_compiler_available() -> bool:
@@ -140,6 +180,8 @@ def maybe_compile(
     current: list[Callable[..., Any]] = [th.compile(fn, dynamic=False, options=compile_options(device))]
     last_key: list[Hashable] = [_NO_KEY]
     lock_timeouts = [0]
+    called = [False]
+    label = _LABELS.get(fn.__name__, fn.__name__)
 
     @functools.wraps(fn)
     def call(*args: Any, **kwargs: Any) -> Any:
@@ -147,6 +189,15 @@ def maybe_compile(
             return fn(*args, **kwargs)
         key = guard_key(*args, **kwargs) if guard_key is not None else _NO_KEY
         trusted = key is not _NO_KEY and key == last_key[0]
+        first, graphs, start = not called[0], _graphs_compiled(), time.perf_counter()
+        if first:
+            called[0] = True
+            if _ANNOUNCE[0]:
+                print(
+                    f"Compiling {label} (torch.compile): this call takes up to a few minutes (seconds once "
+                    "Inductor's cache is warm); policy_kwargs=dict(compile=False) keeps it eager.",
+                    flush=True,
+                )
         try:
             try:
                 result = _run(current[0], args, kwargs, trace_autograd, trusted)
@@ -157,6 +208,12 @@ def maybe_compile(
                 # (before running anything): run guarded, which recompiles if it must.
                 result = _run(current[0], args, kwargs, trace_autograd, False)
             last_key[0] = key
+            if first or _graphs_compiled() != graphs:
+                seconds = time.perf_counter() - start
+                _COMPILE_SECONDS[0] += seconds
+                if _ANNOUNCE[0]:
+                    again = "" if first else " again (new shapes or a new model)"
+                    print(f"Compiled {label}{again} in {seconds:.1f} s.", flush=True)
             return result
         except Exception as error:  # noqa: BLE001 - any compiler failure falls back to eager
             if _is_cache_lock_timeout(error) and lock_timeouts[0] < MAX_LOCK_TIMEOUTS:

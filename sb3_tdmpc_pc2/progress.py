@@ -10,6 +10,8 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.logger import Logger
 
+from sb3_tdmpc_pc2.compile import compile_seconds
+
 
 def _duration(seconds: float) -> str:
     minutes, seconds = divmod(int(round(seconds)), 60)
@@ -24,7 +26,9 @@ class BurstProgress:
     meanwhile). Every ``report_every`` updates (default: 5 % of the burst), but at most once per
     ``min_interval`` seconds, and at the end, it records the ``train/*`` means so far and dumps the
     logger, so ``train/*`` reaches every configured output during the burst; at ``verbose >= 1`` it
-    also prints a line with updates/s and an estimate of the time left.
+    also prints a line with updates/s and an estimate of the time left. Both leave out the time the updates spent
+    compiling (:func:`~sb3_tdmpc_pc2.compile.compile_seconds`: the first update of a compiled model compiles it),
+    which no later update repeats.
 
     :param total: updates in the burst
     :param logger: the algorithm's logger
@@ -51,6 +55,7 @@ class BurstProgress:
         self.total, self.logger, self.step, self.n_updates, self.verbose = total, logger, step, n_updates, verbose
         self.report_every = report_every or max(1, round(total / 20))
         self.started = self.reported = time.perf_counter()
+        self.compiled_before = compile_seconds()
         self.bar: Any = None
         if progress_bar:
             from tqdm.rich import tqdm
@@ -70,7 +75,8 @@ class BurstProgress:
         if done != self.total and (done % self.report_every or now - self.reported < self.min_interval):
             return
         self.reported, elapsed = now, now - self.started
-        rate = done / max(elapsed, 1e-9)
+        compiling = compile_seconds() - self.compiled_before
+        rate = done / max(elapsed - compiling, 1e-9)
         for key, total in sums.items():
             self.logger.record(f"train/{key}", (total / count).item())
         self.logger.record("train/n_updates", self.n_updates + done, exclude="tensorboard")
@@ -80,6 +86,8 @@ class BurstProgress:
         if self.verbose >= 1:
             left = (self.total - done) / rate
             when = f"done in {_duration(elapsed)}" if done == self.total else f"about {_duration(left)} left"
+            if compiling > 0:
+                when += f" ({_duration(compiling)} of it compiling, left out of the rate)"
             print(f"Pretraining burst: {done}/{self.total} updates, {rate:.1f} updates/s, {when}")
 
     def close(self) -> None:

@@ -289,3 +289,54 @@ def test_load_names_a_sac_model_and_a_zip_without_data(tmp_path):
         archive.writestr("notes.txt", "")
     with pytest.raises(ValueError, match=r"holds no 'data' entry \(it holds notes.txt\).*TDMPCPC2.save"):
         TDMPCPC2.load(tmp_path / "empty.zip")
+
+
+# -------------------------------------------------------------------- 2: compiles say so, and leave the ETA alone
+def test_a_compile_says_when_it_starts_and_what_it_took(monkeypatch, capsys):
+    import torch as th
+
+    from sb3_tdmpc_pc2 import compile as compiling
+
+    real = th.compile
+    # Dynamo's own tracing, without Inductor's minutes of C++ (the announcement does not depend on the backend)
+    monkeypatch.setattr(th, "compile", lambda fn, **kwargs: real(fn, backend="eager", dynamic=False))
+
+    def planned_action(x):
+        return x * 2 + 1
+
+    fn = compiling.maybe_compile(planned_action, True)
+    before = compiling.compile_seconds()
+    with compiling.announce_compiles(True):
+        fn(th.ones(3))
+        first = capsys.readouterr().out
+        fn(th.ones(3))  # compiled: silent
+        assert capsys.readouterr().out == ""
+        fn(th.ones(2, 4))  # new shapes: compiled again, said after the fact
+        again = capsys.readouterr().out
+    assert first.startswith("Compiling the planner (torch.compile)") and "Compiled the planner in " in first
+    assert again.startswith("Compiled the planner again (new shapes or a new model) in ")
+    assert compiling.compile_seconds() > before
+    silent = compiling.maybe_compile(lambda x: x - 1, True)
+    silent(th.ones(3))  # outside announce_compiles (verbose 0): no line
+    assert capsys.readouterr().out == ""
+
+
+def test_the_burst_eta_leaves_out_the_compiling_update(monkeypatch, capsys):
+    from stable_baselines3.common.logger import configure
+
+    from sb3_tdmpc_pc2 import progress
+
+    clock, compiled = [0.0], [0.0]
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(progress, "compile_seconds", lambda: compiled[0])
+    burst = progress.BurstProgress(20, configure(None, [""]), step=100, verbose=1, report_every=1)
+    burst.min_interval = 0.0
+    sums = {"q_loss": progress.th.tensor(1.0)}
+    clock[0], compiled[0] = 60.0, 59.9  # the first update compiles for 59.9 s and runs for 0.1 s
+    burst.update(1, sums, 1)
+    for done in range(2, 21):
+        clock[0] += 0.1
+        burst.update(done, sums, done)
+    lines = capsys.readouterr().out.splitlines()
+    assert "2/20 updates, 10.0 updates/s, about 0m02s left" in lines[2]  # not 9 minutes: 59.9 s of compiling
+    assert lines[-1].endswith("done in 1m02s (1m00s of it compiling, left out of the rate)")
