@@ -340,3 +340,42 @@ def test_the_burst_eta_leaves_out_the_compiling_update(monkeypatch, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert "2/20 updates, 10.0 updates/s, about 0m02s left" in lines[2]  # not 9 minutes: 59.9 s of compiling
     assert lines[-1].endswith("done in 1m02s (1m00s of it compiling, left out of the rate)")
+
+
+# -------------------------------------------------------------------- 4: aggregate says where it looked
+REPO = PACKAGE.parent
+
+
+def _aggregate(*args):
+    from sb3_tdmpc_pc2.experiments.aggregate import main
+
+    common = ["--algos", "tdmpcpc2", "tdmpc2", "--step", "100000", "--bootstrap-reps", "50", "--no-action-dims"]
+    return main([*args, *common])
+
+
+def test_aggregate_names_runs_dir_task_when_the_runs_lie_elsewhere(tmp_path, monkeypatch):
+    import shutil
+
+    import pytest
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "my_out").mkdir()  # compare --env cartpole-swingup --out my_out
+    shutil.copy(REPO / "results" / "cartpole-swingup" / "evaluations.csv", tmp_path / "my_out")
+    with pytest.raises(ValueError) as error:
+        _aggregate("--tasks", "cartpole-swingup", "--runs-dir", ".", "--out", "agg")
+    message = str(error.value)
+    assert "cartpole-swingup: no folder cartpole-swingup" in message
+    assert "RUNS_DIR/TASK (--runs-dir .)" in message and "compare with --out RUNS_DIR/TASK" in message
+
+
+def test_aggregate_without_reference_has_no_published_column_and_counts_one_task(tmp_path, monkeypatch):
+    import shutil
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "cartpole-swingup").mkdir(parents=True)
+    shutil.copy(REPO / "results" / "cartpole-swingup" / "evaluations.csv", tmp_path / "runs" / "cartpole-swingup")
+    text = _aggregate("--tasks", "cartpole-swingup", "--runs-dir", "runs", "--out", "agg")
+    assert text.startswith("# Aggregate over 1 task at 100000 steps")
+    assert "published" not in text
+    assert "| algo | IQM | mean |\n|---|---|---|\n" in text
+    assert "| task | action dim | tdmpcpc2 IQM | tdmpcpc2 value bias % | tdmpc2 IQM | tdmpc2 value bias % |" in text

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,6 +91,20 @@ def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step:
         {algo: runs[algo]["value_bias_pct"] for algo in algos if "value_bias_pct" in runs[algo]},
         {algo: runs[algo]["seconds"] / 60 for algo in algos},
     )
+
+
+def missing_reason(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int) -> str:
+    """Why :func:`load_task` found no scores of ``task``, naming the folder it looked in (``RUNS_DIR/TASK``)."""
+    out = runs_dir / task
+    if not out.is_dir():
+        return f"{task}: no folder {out}"
+    if not (out / "runs").is_dir() and not (out / "evaluations.csv").exists():
+        return f"{task}: {out} holds neither runs/ALGO/seed_N/ nor evaluations.csv"
+    return f"{task}: in {out}, not every run of {', '.join(algos)} (seeds 0-{seeds - 1}) is evaluated at step {step}"
+
+
+def _tasks(count: int) -> str:
+    return f"{count} task" + ("" if count == 1 else "s")
 
 
 def load_scores(path: Path, tasks: Sequence[str], algos: Sequence[str], step: int, scale: float) -> list[TaskScores]:
@@ -252,7 +267,7 @@ def report(
     names = [task.name for task in tasks]
     from_scores = [task for task in tasks if task.source]
     lines = [
-        f"# Aggregate over {len(tasks)} tasks at {step} steps",
+        f"# Aggregate over {_tasks(len(tasks))} at {step} steps",
         "",
         f"Tasks: {', '.join(names)}." + (f" Not yet complete (left out): {', '.join(missing)}." if missing else ""),
     ]
@@ -266,8 +281,8 @@ def report(
         f"Returns / {scale:g}; {scores[algos[0]].shape[0]} seeds per task; IQM and mean over all runs of all tasks, "
         f"95 % stratified-bootstrap CIs ({reps} replicates, seed {seed}, rliable).",
         "",
-        "| algo | IQM | mean | IQM ÷ published mean |",
-        "|---|---|---|---|",
+        "| algo | IQM | mean |" + (" IQM ÷ published mean |" if reference is not None else ""),
+        "|---|---|---|" + ("---|" if reference is not None else ""),
     ]
     available = {name: ref for name, ref in reference_means.items() if ref is not None}
     complete = list(available)
@@ -278,7 +293,10 @@ def report(
             if published_mean and len(complete) == len(names)
             else "–"
         )
-        lines.append(f"| {algo} | {interval(estimates[algo]['iqm'])} | {interval(estimates[algo]['mean'])} | {ratio} |")
+        ratio_cell = f" {ratio} |" if reference is not None else ""
+        lines.append(
+            f"| {algo} | {interval(estimates[algo]['iqm'])} | {interval(estimates[algo]['mean'])} |{ratio_cell}"
+        )
     if published_mean is not None and len(complete) == len(names):
         pooled = np.concatenate([available[name] / scale for name in names])
         lines.append(f"| {published} (published, {len(pooled)} runs) | {_iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
@@ -288,13 +306,20 @@ def report(
         lines += ["", f"P({x} > {y}), averaged over tasks: {interval(improvement)}."]
     lines += [
         "",
-        "Per task (IQM over seeds; with 3 seeds the IQM is the mean) and the ratio of each algorithm's IQM to the "
-        "published mean:",
+        "Per task (IQM over seeds; with 3 seeds the IQM is the mean)"
+        + (" and the ratio of each algorithm's IQM to the published mean:" if reference is not None else ":"),
         "",
         "| task | action dim | "
-        + " | ".join(f"{algo} IQM | {algo} ÷ published | {algo} value bias %" for algo in algos)
-        + f" | {published} published mean |",
-        "|---|---|" + "---|---|---|" * len(algos) + "---|",
+        + " | ".join(
+            f"{algo} IQM | {algo} ÷ published | {algo} value bias %"
+            if reference is not None
+            else f"{algo} IQM | {algo} value bias %"
+            for algo in algos
+        )
+        + (f" | {published} published mean |" if reference is not None else " |"),
+        "|---|---|"
+        + ("---|---|---|" if reference is not None else "---|---|") * len(algos)
+        + ("---|" if reference is not None else ""),
     ]
     ratios: dict[str, list[float]] = {algo: [] for algo in algos}
     for task in tasks:
@@ -308,12 +333,12 @@ def report(
             bias = task.bias_iqm(algo, step)
             cells += [
                 f"{iqm:.1f}",
-                f"{iqm / ref.mean():.3f}" if ref is not None else "–",
+                *([f"{iqm / ref.mean():.3f}" if ref is not None else "–"] if reference is not None else []),
                 f"{bias:+.1f}" if bias is not None else "–",
             ]
         dim = dims.get(task.name)
-        published_cell = f"{ref.mean():.1f}" if ref is not None else "–"
-        lines.append(f"| {task.name} | {dim if dim is not None else '–'} | {' | '.join(cells)} | {published_cell} |")
+        published_cell = (f" {ref.mean():.1f} |" if ref is not None else " – |") if reference is not None else ""
+        lines.append(f"| {task.name} | {dim if dim is not None else '–'} | {' | '.join(cells)} |{published_cell}")
     if complete:
         lines += [
             "",
@@ -359,7 +384,7 @@ def report(
             axes[1].fill_between(steps, ci[0], ci[1], alpha=0.25)
         if published_mean is not None:
             axes[1].plot([step], [published_mean], "D", color="k", label=f"{published} (published mean)")
-        axes[1].set(title=f"IQM over {len(tasks)} tasks", xlabel="environment steps", ylabel="normalised return")
+        axes[1].set(title=f"IQM over {_tasks(len(tasks))}", xlabel="environment steps", ylabel="normalised return")
         axes[1].grid(alpha=0.3)
         axes[1].legend(fontsize=8)
     fig.tight_layout()
@@ -468,6 +493,19 @@ def main(argv: Sequence[str] | None = None) -> str:
             loaded[scores.name] = scores
     tasks = [scores for scores in loaded.values() if scores is not None]
     missing = [task for task, scores in loaded.items() if scores is None]
+    reasons = [missing_reason(args.runs_dir, task, args.algos, args.seeds, args.step) for task in missing]
+    hint = (
+        f"aggregate reads each task's runs from RUNS_DIR/TASK (--runs-dir {args.runs_dir}); compare writes them to "
+        "its --out (default compare/TASK): pass --runs-dir the folder that holds one TASK folder per task, or run "
+        "compare with --out RUNS_DIR/TASK."
+    )
+    if not tasks:
+        raise ValueError(
+            f"No task has every run evaluated at step {args.step}: {'; '.join(reasons)}. {hint} Or pass a --step the "
+            "runs have reached."
+        )
+    if missing:
+        print(f"aggregate: left out, {'; '.join(reasons)}. {hint}", file=sys.stderr)
     dims = None if args.no_action_dims else action_dims([task.name for task in tasks])
     try:
         text = report(
