@@ -379,3 +379,193 @@ def test_aggregate_without_reference_has_no_published_column_and_counts_one_task
     assert "published" not in text
     assert "| algo | IQM | mean |\n|---|---|---|\n" in text
     assert "| task | action dim | tdmpcpc2 IQM | tdmpcpc2 value bias % | tdmpc2 IQM | tdmpc2 value bias % |" in text
+
+
+# -------------------------------------------------------------------- 8: the GPU path, on a fake cuda device
+def _getitem(x, index):
+    import numpy as np
+    import torch as th
+
+    aten = th.ops.aten
+    """``x[index]`` through aten ops (the Python binding of ``[]`` takes a CUDA device guard, which a CPU build
+    lacks): basic indices as views, tensor indices as ``aten.index``."""
+    index = index if isinstance(index, tuple) else (index,)
+    if any(i is Ellipsis for i in index):
+        at = next(k for k, i in enumerate(index) if i is Ellipsis)
+        used = sum(1 for i in index if i is not None and i is not Ellipsis)
+        index = (*index[:at], *(slice(None),) * (x.dim() - used), *index[at + 1 :])
+    dim, advanced = 0, {}
+    for i in index:
+        if i is None:
+            x = aten.unsqueeze.default(x, dim)
+            dim += 1
+        elif isinstance(i, (int, np.integer)):
+            x = aten.select.int(x, dim, int(i))
+        elif isinstance(i, slice):
+            x = aten.slice.Tensor(x, dim, i.start, i.stop, i.step or 1)
+            dim += 1
+        else:
+            advanced[dim] = i if isinstance(i, th.Tensor) else th.as_tensor(i)
+            dim += 1
+    if advanced:
+        x = aten.index.Tensor(x, [advanced.get(d) for d in range(max(advanced) + 1)])
+    return x
+
+
+def _fake_cuda_transfers():
+    """A TorchFunctionMode, built on call (torch is imported lazily in this module)."""
+    import torch as th
+    from torch.overrides import TorchFunctionMode
+
+    aten = th.ops.aten
+
+    class FakeCudaTransfers(TorchFunctionMode):
+        """Device transfers, ``[]`` and ``[] =`` through the dispatcher, where FakeTensorMode fakes them (the Python
+        bindings of these take a CUDA device guard, which a CPU build of torch does not have)."""
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            kwargs = kwargs or {}
+            if func is th.Tensor.to:
+                device, dtype, _, _ = th._C._nn._parse_to(*args[1:], **kwargs)
+                src = args[0]
+                if (device is None or device == src.device) and (dtype is None or dtype == src.dtype):
+                    return src
+                return aten._to_copy.default(src, dtype=dtype or src.dtype, device=device or src.device)
+            if func in (th.as_tensor, th.tensor) and kwargs.get("device") is not None:
+                device = th.device(kwargs.pop("device"))
+                host = func(*args, **kwargs)
+                return aten._to_copy.default(host, device=device) if device.type == "cuda" else host
+            if func is th.Tensor.__getitem__:
+                return _getitem(*args)
+            if func is th.Tensor.__setitem__:
+                target, index, value = args
+                view = _getitem(target, index)
+                if isinstance(value, th.Tensor):
+                    aten.copy_.default(view, value)
+                else:
+                    aten.fill_.Scalar(view, value)
+                return None
+            return func(*args, **kwargs)
+
+    return FakeCudaTransfers()
+
+
+def to_fake_cuda(policy, mode):
+    import copy
+
+    import torch as th
+    from torch._subclasses.fake_tensor import FakeCopyMode
+
+    """A copy of ``policy`` whose parameters and buffers are fake ``cuda`` tensors (its optimisers follow); plain
+    tensor attributes stay on the CPU, as ``Module.to`` would leave them on a real GPU."""
+    with FakeCopyMode(mode):
+        fake = copy.deepcopy(policy)
+    moved = {}
+    with mode:
+        for module in fake.modules():
+            for name, p in list(module._parameters.items()):
+                if p is not None:
+                    new = th.empty(p.shape, dtype=p.dtype, device="cuda")
+                    module._parameters[name] = moved[id(p)] = th.nn.Parameter(new, requires_grad=p.requires_grad)
+            for name, b in list(module._buffers.items()):
+                if b is not None:
+                    module._buffers[name] = th.empty(b.shape, dtype=b.dtype, device="cuda")
+    for optimizer in (fake.model_optimizer, fake.pi_optimizer):
+        assert not optimizer.state, "a fresh model's optimisers have no state yet"
+        for group in optimizer.param_groups:
+            group["params"] = [moved[id(p)] for p in group["params"]]
+    return fake
+
+
+def fake_cuda_trace():
+    """Trace the plan, buffer sampling and both updates (fused and eager) of a tiny model on a fake ``cuda``
+    device; run in a child process by the test (it patches torch's autograd entry points for good)."""
+    import contextlib
+
+    import numpy as np
+    import torch as th
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    from sb3_tdmpc_pc2 import TDMPCPC2
+
+
+    model = TDMPCPC2(
+        "Pendulum-v1",
+        seed=0,
+        learning_starts=100,
+        batch_size=16,
+        buffer_size=200,
+        num_samples=16,
+        num_elites=4,
+        num_pi_trajs=2,
+        iterations=2,
+        policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=False),
+    )
+    buffer, rng = model.replay_buffer, np.random.default_rng(0)
+    for t in range(60):  # numpy transitions, as collection stores them
+        obs = rng.normal(size=(1, 3)).astype(np.float32)
+        action = rng.uniform(-1, 1, (1, 1)).astype(np.float32)
+        done = np.array([t % 30 == 29])
+        buffer.add(
+            obs, obs, action, np.ones(1, np.float32), done, [{}], plan_mean=action, plan_std=np.ones_like(action)
+        )
+
+    mode = FakeTensorMode()
+    fake = to_fake_cuda(model.policy, mode)
+    cuda = th.device("cuda", 0)
+    # Autograd cannot run on a fake CUDA device of a CPU build (its graph records CUDA streams): the gradients are
+    # fake zeros of the parameters' shapes and devices, the rest of the update runs as it is.
+    th.set_grad_enabled(False)
+    th.enable_grad = contextlib.nullcontext
+    th.autograd.grad = lambda outputs, inputs, **kwargs: [th.zeros_like(p) for p in inputs]
+    with mode, _fake_cuda_transfers():
+        model.policy, model.device, buffer.device = fake, cuda, cuda
+        obs = th.zeros(1, 3, device="cuda")
+        decision = fake.act(obs, None, None, deterministic=False)
+        decision = fake.act(obs, decision.warm_start, np.array([False]), deterministic=False)
+        assert {t.device for t in decision} == {cuda}, [t.device for t in decision]
+        print("plan: cuda")
+        data = buffer.sample(16)
+        devices = {name: t.device for name, t in data._asdict().items() if isinstance(t, th.Tensor)}
+        assert set(devices.values()) == {cuda}, devices
+        print("sample: cuda")
+        stats = model._fused_update(data, *model._current_adam_groups())
+        assert {t.device for t in stats.values()} == {cuda}, {k: t.device for k, t in stats.items()}
+        for optimizer in (fake.model_optimizer, fake.pi_optimizer):
+            for state in optimizer.state.values():
+                assert {t.device for t in state.values()} == {cuda}, {k: t.device for k, t in state.items()}
+        print("update: cuda")
+        params = [p for o in (fake.model_optimizer, fake.pi_optimizer) for g in o.param_groups for p in g["params"]]
+        th.Tensor.backward = lambda self, *a, **k: [setattr(p, "grad", th.zeros_like(p)) for p in params] and None
+        model._fused_step = None
+        stats = model._update(16)
+        assert {t.device for t in stats.values()} == {cuda}, {k: t.device for k, t in stats.items()}
+        print("eager update: cuda")
+        try:
+            fake.act(th.zeros(1, 3), None, None)  # a CPU observation: the device mix is seen
+        except RuntimeError as error:
+            assert "device" in str(error), error
+            print("a CPU tensor is refused")
+
+
+def test_plan_sampling_and_update_keep_to_a_fake_cuda_device(tmp_path):
+    import subprocess
+    import sys
+
+    script = "from tests.test_new_user_round5 import fake_cuda_trace; fake_cuda_trace()"
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path,
+        env={**__import__("os").environ, "PYTHONPATH": str(REPO)},
+        capture_output=True,
+        text=True,
+        timeout=170,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split("\n")[:5] == [
+        "plan: cuda",
+        "sample: cuda",
+        "update: cuda",
+        "eager update: cuda",
+        "a CPU tensor is refused",
+    ], out.stderr[-3000:]
