@@ -488,7 +488,6 @@ def fake_cuda_trace():
 
     from sb3_tdmpc_pc2 import TDMPCPC2
 
-
     model = TDMPCPC2(
         "Pendulum-v1",
         seed=0,
