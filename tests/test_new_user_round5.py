@@ -568,3 +568,13 @@ def test_plan_sampling_and_update_keep_to_a_fake_cuda_device(tmp_path):
         "eager update: cuda",
         "a CPU tensor is refused",
     ], out.stderr[-3000:]
+
+
+# -------------------------------------------------------------------- 6: the TensorBoard tags explained
+def test_the_tensorboard_tags_are_explained_beside_their_list():
+    usage = (REPO / "docs" / "usage.md").read_text()
+    listed = usage.index("`q_scale`, `pi_log_prob`, `pi_grad_norm`")
+    beside = usage[listed : listed + 2500]
+    assert "`train/q_scale` is S_q" in beside
+    assert "`train/prior_active` is whether S_q > `scale_threshold`" in beside
+    assert "`train/pi_loss = q_loss + β·d/61·prior_loss`" in beside
