@@ -190,7 +190,9 @@ class SeedPack:
         self._online_q = [self.state[by_id[id(p)]] for p in world_model.q_ensemble.parameters()]
         device = self.template.device
         self._plan = maybe_compile(self._packed_plan, compile, device, guard_key=self._guard_key)
-        self._update = maybe_compile(self._packed_update, compile, device, trace_autograd=True, guard_key=self._guard_key)
+        self._update = maybe_compile(
+            self._packed_update, compile, device, trace_autograd=True, guard_key=self._guard_key
+        )
 
     def _guard_key(self, state: dict[str, th.Tensor], *inputs: Any) -> tuple[Any, ...]:
         """What the compiled plan and update assume besides tensor values (see ``maybe_compile``): this pack (its
