@@ -11,6 +11,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 
+from sb3_tdmpc_pc2.evaluation import check_protocol, protocol
 from sb3_tdmpc_pc2.math import two_hot_inv
 
 if TYPE_CHECKING:
@@ -39,6 +40,8 @@ class ValueBiasCallback(BaseCallback):
     :param n_eval_episodes: K, the episodes of pi per evaluation
     :param gamma: discount of the Monte-Carlo return; ``None``: the model's ``gamma``
     :param n_planner_episodes: also evaluate the planner on this many episodes (0: off)
+    :param protocol: the planner's evaluation protocol (:mod:`sb3_tdmpc_pc2.evaluation`): ``"paper"`` (fresh MPPI
+        noise at each decision, as the published curves) or ``"fixed"`` (``predict(deterministic=True)``)
     :param log_path: if given, the evaluations are appended to ``log_path/value_bias.npz``
     :param seed: seed of the eval env's first reset (later resets continue its RNG)
     :param verbose: 1 prints each evaluation
@@ -51,6 +54,7 @@ class ValueBiasCallback(BaseCallback):
         n_eval_episodes: int = 5,
         gamma: float | None = None,
         n_planner_episodes: int = 0,
+        protocol: str = "paper",
         log_path: str | None = None,
         seed: int | None = None,
         verbose: int = 0,
@@ -59,6 +63,7 @@ class ValueBiasCallback(BaseCallback):
         self.eval_env = gym.make(eval_env) if isinstance(eval_env, str) else eval_env
         self.eval_freq, self.n_eval_episodes, self.gamma = eval_freq, n_eval_episodes, gamma
         self.n_planner_episodes, self.log_path, self.seed = n_planner_episodes, log_path, seed
+        self.protocol = check_protocol(protocol)
         self.history: dict[str, list[float]] = {}
         self._seeded = False
 
@@ -120,9 +125,10 @@ class ValueBiasCallback(BaseCallback):
             "mean_reward_pi": float(np.mean(returns)),
         }
         if self.n_planner_episodes > 0:
-            mean_reward, _ = evaluate_policy(
-                self.model, self.eval_env, self.n_planner_episodes, deterministic=True, warn=False
-            )
+            with protocol(self.model, self.protocol):
+                mean_reward, _ = evaluate_policy(
+                    self.model, self.eval_env, self.n_planner_episodes, deterministic=True, warn=False
+                )
             metrics["mean_reward"] = float(mean_reward)  # type: ignore[arg-type]  # a float: no return_episode_rewards
         for key, value in metrics.items():
             self.logger.record(f"eval/{key}", value)

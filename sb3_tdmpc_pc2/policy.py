@@ -105,9 +105,13 @@ class TDMPCPolicy(BasePolicy):
 
     Deterministic planning is repeatable: with ``deterministic=True`` the planner's random draws (MPPI
     samples, pi's proposals, Q heads, the elite choice) come from a generator seeded with
-    :attr:`DETERMINISTIC_PLAN_SEED` for the call, so the same observation, warm start and model give
-    the same action, and the global random state is left as it was. ``deterministic=False`` draws
-    from the global generator as usual.
+    :attr:`DETERMINISTIC_PLAN_SEED`, reseeded for each row of the batch, so the action is a function of
+    (observation, warm start, model): the same row gives the same action, alone or in any batch, and the global
+    random state is left as it was. ``deterministic=False`` draws from the global generator as usual.
+    Under the paper's evaluation protocol (:attr:`evaluation_protocol` ``"paper"``, which
+    :func:`sb3_tdmpc_pc2.evaluation.protocol` sets for a block) a deterministic decision draws fresh noise
+    from the global generator instead, as the reference's ``eval_mode`` and TD-MPC2's published curves do:
+    still the chosen elite's first action, without the action noise.
 
     :param observation_space: flat ``Box`` observation space
     :param action_space: ``Box`` action space
@@ -132,6 +136,9 @@ class TDMPCPolicy(BasePolicy):
 
     #: Seed of the planner's random draws in a deterministic call (see the class docstring).
     DETERMINISTIC_PLAN_SEED: ClassVar[int] = 0
+    #: What ``deterministic=True`` plans with: ``"fixed"`` noise (the default: repeatable, a function of the
+    #: observation) or ``"paper"``'s fresh noise; set it for a block with :func:`sb3_tdmpc_pc2.evaluation.protocol`.
+    evaluation_protocol: str = "fixed"
 
     observation_space: spaces.Box  # both Box, as __init__ checks
     action_space: spaces.Box
@@ -284,11 +291,26 @@ class TDMPCPolicy(BasePolicy):
         if self._plan_fn is None:
             self.use_compiled(self.compile is True)
         assert self._plan_fn is not None
-        if deterministic:
-            with self._fixed_rng():
-                decision = self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
-            return Act(decision.mean, decision.mean, decision.std, decision.warm_start)
-        return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
+        if not deterministic:
+            return self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
+        if self.evaluation_protocol == "paper":  # fresh noise: the reference's eval_mode
+            decision = self._plan_fn(self.world_model, obs, warm_start, keep, self.planner)
+        else:  # each row planned alone on the fixed seed: identical rows get identical actions
+            decisions = []
+            for row in range(n_envs):
+                rows = slice(row, row + 1)
+                with self._fixed_rng():
+                    decisions.append(
+                        self._plan_fn(
+                            self.world_model,
+                            obs[rows],
+                            warm_start[rows],
+                            None if keep is None else keep[rows],
+                            self.planner,
+                        )
+                    )
+            decision = Act(*(th.cat(fields) for fields in zip(*decisions, strict=True)))
+        return Act(decision.mean, decision.mean, decision.std, decision.warm_start)
 
     def plan_inputs(
         self, obs: th.Tensor, warm_start: th.Tensor | None, episode_start: th.Tensor | np.ndarray | None
