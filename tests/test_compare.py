@@ -101,7 +101,7 @@ def test_tiny_grid_with_a_crash_resumes_and_reports(tmp_path, capsys):
             assert info["attempts"][-1]["end_step"] == 300
             rows = (run / "evaluations.csv").read_text().splitlines()
             assert [int(r.split(",")[0]) for r in rows[1:]] == [150, 300]
-            assert len(rows[0].split(",")) == (6 if algo == "tdmpcpc2" else 2)
+            assert rows[0].split(",")[-1] == "protocol" and len(rows[0].split(",")) == (7 if algo == "tdmpcpc2" else 3)
     assert (out / "learning_curves.png").stat().st_size > 10_000 and (out / "value_bias.png").stat().st_size > 10_000
     assert table == (out / "results.md").read_text()
     lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines() if line.startswith("| ")}

@@ -53,6 +53,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sb3_tdmpc_pc2.config_files import resolve_config_path
+from sb3_tdmpc_pc2.evaluation import PROTOCOLS
 from sb3_tdmpc_pc2.experiments.backends import INTERRUPTED, default_threads, run_grid
 from sb3_tdmpc_pc2.experiments.configs import _entry, check_env, resolve_algos
 from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
@@ -105,6 +106,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         nargs="*",
         default=[],
         help="also tabulate the results at these steps (e.g. 25000 50000 100000)",
+    )
+    parser.add_argument(
+        "--eval-protocol",
+        choices=sorted(PROTOCOLS),
+        default="paper",
+        help="the planner's evaluation: paper (fresh MPPI noise at each decision, as the published curves; default) "
+        "or fixed (predict(deterministic=True)'s fixed noise, the runs made before this option)",
     )
     parser.add_argument(
         "--pack",
@@ -207,6 +215,7 @@ def main(argv: Sequence[str] | None = None) -> str:
             args.device,
             threads,
             fault.get((name, seed)),
+            args.eval_protocol,
         )
         for name, (algo, config) in algos.items()
         for seed in range(args.seeds)

@@ -19,6 +19,10 @@ from sb3_tdmpc_pc2.atomic import write_atomically
 
 #: The value-bias metrics of the TD-MPC family's evaluations, after ``timesteps, mean_reward``.
 BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
+#: The last column: the evaluation protocol of the planner's return (:mod:`sb3_tdmpc_pc2.evaluation`; "deterministic"
+#: for other algorithms). Tables made before it was recorded lack it; their planner returns used "fixed" noise.
+PROTOCOL_COLUMN = "protocol"
+PROTOCOL_BEFORE = "fixed"
 
 
 def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
@@ -43,7 +47,9 @@ def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str
             "steps_requested": np.array([info.get("timesteps_requested", steps[-1]) for info in infos]),
         }
         for column in frames[0].columns:  # mean_reward, and the value-bias columns of the TD-MPC family
-            results[algo][column] = np.stack([frame[column].to_numpy(dtype=float) for frame in frames])
+            if column != PROTOCOL_COLUMN:
+                results[algo][column] = np.stack([frame[column].to_numpy(dtype=float) for frame in frames])
+        results[algo][PROTOCOL_COLUMN] = np.array([_protocol(frame) for frame in frames])
     return results
 
 
@@ -78,6 +84,8 @@ def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> 
             frame.insert(0, "seed", seed)
             frame.insert(0, "algo", algo)
             frame[RUN_SECONDS] = float(data["seconds"][seed])
+            if PROTOCOL_COLUMN in data:
+                frame[PROTOCOL_COLUMN] = str(data[PROTOCOL_COLUMN][seed])
             frames.append(frame)
     text = pd.concat(frames).to_csv(index=False, float_format="%.8g")
     write_atomically(path, lambda file: file.write(text.encode()))
@@ -111,7 +119,16 @@ def read_evaluations(path: Path, algos: Sequence[str], seeds: Sequence[int]) -> 
         }
         for key in metrics:
             results[algo][key] = np.stack([run[key].to_numpy(dtype=float) for run in runs])
+        results[algo][PROTOCOL_COLUMN] = np.array([_protocol(run) for run in runs])
     return results
+
+
+def _protocol(frame: Any) -> str:
+    """The evaluation protocol of one run's rows (all the same), :data:`PROTOCOL_BEFORE` for a table without it."""
+    if PROTOCOL_COLUMN not in frame:
+        return PROTOCOL_BEFORE
+    names = sorted(set(frame[PROTOCOL_COLUMN].dropna().astype(str)))
+    return "+".join(names) if names else PROTOCOL_BEFORE
 
 
 def load_reference(reference: Path, env: str) -> dict[str, Any]:

@@ -51,6 +51,8 @@ def load_tables(paths: Sequence[Path]) -> Any:
         missing = {"algo", "seed", "timesteps", "mean_reward"} - set(frame.columns)
         if missing:
             raise ValueError(f"{path} is not an evaluations.csv of compare or reference_loop: no {sorted(missing)}.")
+        if "protocol" not in frame:  # made before the column: the reference evaluates with fresh noise, we did not
+            frame["protocol"] = ["paper" if str(algo).startswith("reference_") else "fixed" for algo in frame["algo"]]
         frames.append(frame)
     table = pd.concat(frames, ignore_index=True)
     twice = table.duplicated(["algo", "seed", "timesteps"])
@@ -123,6 +125,13 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
         "Return of the deterministic planner (5 episodes per evaluation), per arm and step: the seeds that reached",
         f"the step, their returns, the mean and IQM over seeds with 95 % stratified-bootstrap CIs ({reps} replicates,",
         "seeded), π's return and π's value bias (means over seeds).",
+        "",
+        "Planner evaluation protocol per arm: "
+        + "; ".join(
+            f"`{algo}` {'/'.join(sorted(set(rows['protocol'].astype(str))))}" for algo, rows in table.groupby("algo")
+        )
+        + " (paper: fresh MPPI noise at each decision, as the reference's eval_mode; fixed: "
+        "predict(deterministic=True)'s fixed noise).",
         "",
         "| step | arm | seeds | returns | mean [95 % CI] | IQM [95 % CI] | π alone | value bias % |",
         "|---|---|---|---|---|---|---|---|",

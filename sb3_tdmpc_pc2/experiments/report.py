@@ -97,6 +97,7 @@ def report(
         "",
         "Final evaluation (deterministic, planner for the TD-MPC family); 95 % stratified-bootstrap CIs over seeds.",
         "",
+        *_protocol_lines(results),
         "| algo | seeds | steps | IQM return | mean return | pi's return (mean) | value bias % (IQM) | min / run |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -164,3 +165,14 @@ def steps_table(
                     f"[{rewards.min():.1f}, {rewards.max():.1f}] (min, max) | – |"
                 )
     return lines
+
+
+def _protocol_lines(results: dict[str, dict[str, np.ndarray]]) -> list[str]:
+    """A line naming the planner's evaluation protocol of the TD-MPC runs (``evaluations.csv``'s ``protocol``)."""
+    from sb3_tdmpc_pc2.evaluation import PROTOCOLS
+
+    names = sorted({str(name) for data in results.values() for name in data.get("protocol", ())} - {"deterministic"})
+    if not names:
+        return []
+    described = "; ".join(f"{name}: {PROTOCOLS.get(name, name)}" for name in names)
+    return [f"Planner evaluation protocol: {described}.", ""]

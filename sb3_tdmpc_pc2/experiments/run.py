@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.evaluation import protocol
 from sb3_tdmpc_pc2.experiments.configs import _raw_entry, _read_yaml
-from sb3_tdmpc_pc2.experiments.evaluations import BIAS_COLUMNS
+from sb3_tdmpc_pc2.experiments.evaluations import BIAS_COLUMNS, PROTOCOL_COLUMN
 from sb3_tdmpc_pc2.saving import dump_replay_buffer, restore_replay_buffer
 
 if TYPE_CHECKING:
@@ -57,10 +58,15 @@ class RunSpec:
     device: str = "auto"
     threads: int = 1  #: torch (and OpenMP) threads of the run's process
     fault_at: int | None = None  #: testing: kill the process when this run, started fresh, reaches this step
+    #: how the planner is evaluated (:mod:`sb3_tdmpc_pc2.evaluation`); runs made before it was recorded: "fixed"
+    eval_protocol: str = "paper"
 
 
 #: The fields that decide a run's results: a rerun into the same folder must keep them (``timesteps`` may grow).
-RESULT_SETTINGS = ("name", "algo", "env", "seed", "hyperparams", "eval_freq", "eval_episodes")
+RESULT_SETTINGS = ("name", "algo", "env", "seed", "hyperparams", "eval_freq", "eval_episodes", "eval_protocol")
+#: What a ``spec.json`` without a setting made: the evaluations of runs from before ``eval_protocol`` was a setting
+#: used ``predict(deterministic=True)``'s fixed noise.
+SETTING_DEFAULTS_BEFORE = {"eval_protocol": "fixed"}
 
 
 def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | None]:
@@ -135,10 +141,12 @@ def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> Non
     if pack is not None:
         pack.join(seed_index, model)
     tdmpc = spec.algo in TDMPC_ALGOS
-    columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if tdmpc else ())]
-    rows = (
-        [line for line in eval_path.read_text().splitlines()[1:] if int(line.split(",")[0]) <= start] if start else []
-    )
+    columns = ["timesteps", "mean_reward", *(BIAS_COLUMNS if tdmpc else ()), PROTOCOL_COLUMN]
+    protocol_name = spec.eval_protocol if tdmpc else "deterministic"
+    lines = eval_path.read_text().splitlines() if start and eval_path.exists() else []
+    rows = [line for line in lines[1:] if int(line.split(",")[0]) <= start]
+    if lines and PROTOCOL_COLUMN not in lines[0].split(","):  # made before the column: "fixed" noise
+        rows = [f"{row},{'fixed' if tdmpc else protocol_name}" for row in rows]
     eval_path.write_text("\n".join([",".join(columns), *rows]) + "\n")  # drop evaluations after the checkpoint
     began = time.time()
     node = os.environ.get(NODE_VARIABLE, socket.gethostname())
@@ -220,11 +228,13 @@ def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> Non
 
         def evaluate(self) -> None:
             sync_envs_normalization(self.training_env, eval_env)
-            mean, _ = evaluate_policy(self.model, eval_env, spec.eval_episodes, deterministic=True)
-            values = [self.num_timesteps, mean]
+            with protocol(self.model, spec.eval_protocol):
+                mean, _ = evaluate_policy(self.model, eval_env, spec.eval_episodes, deterministic=True)
+            values: list[Any] = [self.num_timesteps, mean]
             if self.value_bias is not None:
                 metrics = self.value_bias.evaluate()
                 values += [metrics[key] for key in BIAS_COLUMNS]
+            values.append(protocol_name)
             with eval_path.open("a") as file:
                 file.write(",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in values) + "\n")
             self.last_eval = self.num_timesteps
@@ -340,7 +350,9 @@ def plan_run(spec: RunSpec) -> str:
     changed = [
         difference
         for key in RESULT_SETTINGS
-        for difference in _differences(key, stored.get(key, _UNSET), getattr(spec, key))
+        for difference in _differences(
+            key, stored.get(key, SETTING_DEFAULTS_BEFORE.get(key, _UNSET)), getattr(spec, key)
+        )
     ]
     if changed:
         raise ValueError(
