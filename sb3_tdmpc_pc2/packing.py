@@ -302,24 +302,31 @@ class SeedPack:
 
 
 def stacked_adam_step(group: AdamGroup, grads: Sequence[th.Tensor]) -> None:
-    """:func:`~sb3_tdmpc_pc2.train_step.adam_step` on stacked tensors (in place): the step counts are ``(P,)``, one
-    per seed, and broadcast over each seed's slice."""
+    """:func:`~sb3_tdmpc_pc2.train_step.adam_step` on stacked tensors (in place). The step counts are ``(P,)``, one
+    per seed (each model's optimiser state), and equal: the seeds of a pack take their updates together, so the
+    bias corrections are the first seed's scalars, as a single model's Adam computes them."""
     beta1, beta2 = group.beta1, group.beta2
-    for param, grad, exp_avg, exp_avg_sq, step in zip(
+    for param, grad, exp_avg, exp_avg_sq, steps in zip(
         group.params, grads, group.exp_avgs, group.exp_avg_sqs, group.steps, strict=True
     ):
         param = param.detach()
-        step.add_(1.0)
+        steps.add_(1.0)
+        step = steps[0]
         exp_avg.lerp_(grad, 1.0 - beta1)
         exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-        shape = (-1, *([1] * (param.dim() - 1)))
-        bias_correction1 = (1.0 - th.pow(beta1, step)).reshape(shape)
-        bias_correction2_sqrt = (1.0 - th.pow(beta2, step)).sqrt().reshape(shape)
+        bias_correction1 = 1.0 - th.pow(beta1, step)
+        bias_correction2_sqrt = (1.0 - th.pow(beta2, step)).sqrt()
         step_size = group.lr / bias_correction1
         denom = exp_avg_sq.sqrt().div_(bias_correction2_sqrt).add_(group.eps)
         param.sub_(exp_avg / denom * step_size)
 
 
 def _named_tensors(module: th.nn.Module) -> list[tuple[str, th.Tensor]]:
-    """Every parameter and buffer of ``module`` by its state name (parameters first), each tensor once."""
-    return [*module.named_parameters(remove_duplicate=True), *module.named_buffers(remove_duplicate=True)]
+    """Every parameter and persistent buffer of ``module`` by its state name (parameters first), each tensor once.
+
+    Non-persistent buffers (the two-hot bin centres, S_q's quantile levels) are constants of the configuration: they
+    stay the template's own, unstacked, so that e.g. the two-hot expectation ``softmax(logits) @ bins`` stays a
+    matrix-vector product under ``vmap`` (with stacked bins it became a slow batched one, ten times the time)."""
+    persistent = set(module.state_dict(keep_vars=True))
+    buffers = [(name, tensor) for name, tensor in module.named_buffers(remove_duplicate=True) if name in persistent]
+    return [*module.named_parameters(remove_duplicate=True), *buffers]

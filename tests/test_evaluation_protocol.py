@@ -65,3 +65,20 @@ def test_a_run_made_before_the_protocol_was_recorded_is_not_extended_under_anoth
     with pytest.raises(ValueError, match="eval_protocol: stored 'fixed', now 'paper'"):
         plan_run(replace(spec, timesteps=600))
     assert plan_run(replace(spec, timesteps=600, eval_protocol="fixed")) == "run"
+
+
+def test_the_protocol_comparison_pairs_episodes_from_the_same_initial_states(model, tmp_path):
+    pytest.importorskip("pandas")
+    from sb3_tdmpc_pc2.experiments.protocols import main
+
+    model.save(tmp_path / "tiny.zip")
+    page = main(["--runs", f"{tmp_path / 'tiny.zip'}@Pendulum-v1", "--episodes", "2", "--out", str(tmp_path / "out")])
+    import pandas as pd
+
+    table = pd.read_csv(tmp_path / "out" / "episodes.csv")
+    assert sorted(set(table["protocol"])) == ["fixed", "paper"] and len(table) == 4
+    fixed = table[table["protocol"] == "fixed"]["return"].to_numpy()
+    again = main(["--runs", f"{tmp_path / 'tiny.zip'}@Pendulum-v1", "--episodes", "2", "--out", str(tmp_path / "b")])
+    refixed = pd.read_csv(tmp_path / "b" / "episodes.csv")
+    np.testing.assert_allclose(fixed, refixed[refixed["protocol"] == "fixed"]["return"].to_numpy())  # same states
+    assert page == again and "Mean over the 1 models" in page and (tmp_path / "out" / "results.md").exists()
