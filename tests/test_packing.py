@@ -205,3 +205,13 @@ def test_compare_pack_leaves_the_folders_of_an_unpacked_grid(tmp_path, capsys):
         assert "q_loss" in (run / "stdout.log").read_text()  # each seed's own training log
     for seed in (0, 1):
         assert json.loads((tmp_path / "packed" / "runs" / "sac" / f"seed_{seed}" / "run.json").read_text())["done"]
+
+
+def test_the_prepared_gpu_script_runs_at_the_cpu_configuration(tmp_path):
+    from sb3_tdmpc_pc2.benchmarks.gpu_packing import main
+
+    out = tmp_path / "gpu.json"
+    args = ["--device", "cpu", "--model-size", "cpu", "--packs", "2", "--learn-steps", "0", "--calls", "1"]
+    result = main([*args, "--repeats", "1", "--out", str(out)])
+    assert result["device"] == "cpu" and set(result) >= {"unpacked", "packed_2"}
+    assert result["packed_2"]["update_ms_per_seed"] > 0 and json.loads(out.read_text()) == result

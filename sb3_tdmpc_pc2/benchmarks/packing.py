@@ -29,6 +29,9 @@ from typing import Any
 #: Seed-phase steps and burst updates before the timed window (shorter than compare's runs: only speed is measured).
 LEARNING_STARTS = 500
 PRETRAIN_STEPS = 20
+#: The timed window is split into this many chunks (without the evaluation): their median rate is reported beside
+#: the window's rate with the evaluation.
+CHUNKS = 5
 
 
 def measure(env_id: str, mode: str, size: int, steps: int, warmup: int) -> dict[str, Any]:
@@ -64,10 +67,13 @@ def measure(env_id: str, mode: str, size: int, steps: int, warmup: int) -> dict[
             if step == LEARNING_STARTS + warmup // 2:  # untimed: a packed seed's evaluation compiles its own plan
                 assert self.value_bias is not None
                 self.value_bias.evaluate()
+            offset = step - LEARNING_STARTS - warmup
+            if offset > 0 and offset % (steps // CHUNKS) == 0:
+                marks[self.seed][step] = time.perf_counter()  # chunk ends, before the evaluation
             if step == total:
                 assert self.value_bias is not None
                 self.value_bias.evaluate()
-                marks[self.seed][step] = time.perf_counter()
+                marks[self.seed][-1] = time.perf_counter()
             return True
 
     def make(seed: int) -> TDMPCPC2:
@@ -99,7 +105,14 @@ def measure(env_id: str, mode: str, size: int, steps: int, warmup: int) -> dict[
         _time_rounds(lockstep, timers)
         lockstep.run([job(seed) for seed in range(size)])
     start = min(mark[LEARNING_STARTS + warmup] for mark in marks)
-    end = max(mark[total] for mark in marks)
+    end = max(mark[-1] for mark in marks)
+    bounds = [LEARNING_STARTS + warmup + k * (steps // CHUNKS) for k in range(CHUNKS + 1)]
+    chunk_rates = [
+        (bounds[k + 1] - bounds[k])
+        * size
+        / (max(mark[bounds[k + 1]] for mark in marks) - max(mark[bounds[k]] for mark in marks))
+        for k in range(CHUNKS)
+    ]
     first = max(mark[LEARNING_STARTS + 1] - mark[LEARNING_STARTS] for mark in marks)
     planned = steps * size
     return {
@@ -108,6 +121,8 @@ def measure(env_id: str, mode: str, size: int, steps: int, warmup: int) -> dict[
         "P": size,
         "steps_per_seed": steps,
         "env_steps_per_s_per_core": steps * size / (end - start),
+        "training_chunks_env_steps_per_s": chunk_rates,
+        "training_median_env_steps_per_s": float(sorted(chunk_rates)[len(chunk_rates) // 2]),
         "first_planned_step_s": first,
         "plan_ms_per_seed_step": 1000 * timers["plan"] / planned,
         "update_ms_per_seed_step": 1000 * timers["update"] / planned,
@@ -151,7 +166,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--envs", nargs="+", default=["h1hand-run", "cartpole-swingup"])
     parser.add_argument("--packs", nargs="+", type=int, default=[1, 2, 4, 8], help="seeds per pack, P")
-    parser.add_argument("--steps", type=int, default=1000, help="timed env steps per seed")
+    parser.add_argument("--steps", type=int, default=1000, help="timed env steps per seed (a multiple of 5)")
     parser.add_argument("--warmup", type=int, default=100, help="planned steps per seed before the timed window")
     parser.add_argument("--repeats", type=int, default=1, help="measurements of each (env, P); the median is reported")
     parser.add_argument("--warm-cache", action="store_true", help="keep Inductor's cache (default: a fresh one each)")
@@ -177,9 +192,9 @@ def _child(env_id: str, mode: str, size: int, steps: int, warmup: int, warm_cach
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The table of BENCHMARKS.md: per env, unpacked first, then each P with its ratio to unpacked."""
     lines = [
-        "| env | run | env steps/s per core | × unpacked | plan ms / seed-step | update ms / seed-step "
-        "| first planned step (s) |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| env | run | env steps/s per core (with the evaluation) | × unpacked | training alone, median of 5 chunks "
+        "| plan ms / seed-step | update ms / seed-step | first planned step (s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for env_id in dict.fromkeys(row["env"] for row in rows):
         mine = [row for row in rows if row["env"] == env_id]
@@ -189,6 +204,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             ratio = "-" if base is None else f"{row['env_steps_per_s_per_core'] / base['env_steps_per_s_per_core']:.2f}"
             lines.append(
                 f"| {env_id} | {label} | {row['env_steps_per_s_per_core']:.1f} | {ratio} | "
+                f"{row['training_median_env_steps_per_s']:.1f} | "
                 f"{row['plan_ms_per_seed_step']:.2f} | {row['update_ms_per_seed_step']:.2f} | "
                 f"{row['first_planned_step_s']:.0f} |"
             )
