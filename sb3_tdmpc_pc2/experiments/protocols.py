@@ -2,6 +2,9 @@
 
 ``python -m sb3_tdmpc_pc2.experiments.protocols --runs RUN_DIR [RUN_DIR ...] --episodes 30 --out DIR``
 
+(``--tables EPISODES.csv ...`` adds the episodes of earlier calls to the table, or with no ``--runs`` only
+tabulates them.)
+
 Each run folder of ``compare`` (its ``spec.json`` names the env and algorithm, ``final_model.zip`` is the model; a
 model file can be given as ``MODEL.zip@ENV`` instead) is evaluated for ``--episodes`` planner episodes under each
 protocol of :mod:`sb3_tdmpc_pc2.evaluation`: ``paper`` (fresh MPPI noise at each decision) and ``fixed``
@@ -77,7 +80,7 @@ def evaluate(specs: Sequence[dict[str, str]], episodes: int, seed: int) -> list[
                         {
                             "model": spec["label"],
                             "env": spec["env"],
-                            "algo": spec["algo"] or type(model).__name__.lower(),
+                            "algo": spec["algo"] or getattr(model, "policy_objective", type(model).__name__.lower()),
                             "steps": model.num_timesteps,
                             "episode": episode,
                             "protocol": name,
@@ -137,7 +140,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--runs", nargs="+", required=True, help="compare run folders, or MODEL.zip@ENV")
+    parser.add_argument("--runs", nargs="+", default=[], help="compare run folders, or MODEL.zip@ENV")
+    parser.add_argument(
+        "--tables",
+        nargs="+",
+        default=[],
+        type=Path,
+        help="episodes.csv files of earlier calls, tabulated with the runs",
+    )
     parser.add_argument("--episodes", type=int, default=30, help="planner episodes per model and protocol")
     parser.add_argument("--seed", type=int, default=1000, help="episode i starts from the env reset with seed + i")
     parser.add_argument("--out", type=Path, required=True, help="folder for episodes.csv and results.md")
@@ -151,9 +161,14 @@ def main(argv: Sequence[str] | None = None) -> str:
     from sb3_tdmpc_pc2.presets import choose_threads
 
     args = parse_args(argv)
+    if not args.runs and not args.tables:
+        raise SystemExit("protocols: give --runs to evaluate, --tables to tabulate, or both.")
     choose_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    table = pd.DataFrame(evaluate(_model_specs(args.runs), args.episodes, args.seed))
+    frames = [pd.read_csv(path) for path in args.tables]
+    if args.runs:
+        frames.append(pd.DataFrame(evaluate(_model_specs(args.runs), args.episodes, args.seed)))
+    table = pd.concat(frames, ignore_index=True)
     text = table.to_csv(index=False, float_format="%.6g")
     write_atomically(args.out / "episodes.csv", lambda file: file.write(text.encode()))
     page = markdown(table, args.bootstrap_reps)
