@@ -169,8 +169,7 @@ class RunningScale(nn.Module):
     @th.no_grad()
     def update(self, x: th.Tensor) -> None:
         low, high = quantiles(x.detach().reshape(x.shape[0], -1).float(), self._quantiles).mean(-1)
-        # copy_ of an out-of-place lerp, not lerp_: the same value, and a packed update (vmap) has a rule for it
-        self.value.copy_(th.lerp(self.value, th.clamp(high - low, min=1.0), self.tau))
+        self.value.lerp_(th.clamp(high - low, min=1.0), self.tau)  # vmap (a packed update) loops over seeds here
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return x / self.value

@@ -165,7 +165,7 @@ class SeedPack:
         self.randomness = randomness
         self.template = models[0]
         self._call = _Call(self.template.policy)
-        # Every tensor of the policy (parameters and buffers), stacked, the models' own tensors made views of them.
+        # The policy's parameters and persistent buffers, stacked; the models' own tensors become views of them.
         self.state: dict[str, th.Tensor] = {}
         named = [dict(_named_tensors(model.policy)) for model in models]
         for name, tensor in named[0].items():
@@ -176,7 +176,6 @@ class SeedPack:
                 tensors[name].data = stack.detach()[seed]
             self.state[f"policy.{name}"] = stack
         by_id = {id(tensor): f"policy.{name}" for name, tensor in named[0].items()}
-        self._groups: list[tuple[list[AdamGroup], list[AdamGroup]]] = []
         stacked_groups = []
         for opt_name in ("model_optimizer", "pi_optimizer"):
             per_model = [adam_groups(getattr(model.policy, opt_name)) for model in models]

@@ -119,20 +119,21 @@ def test_predict_single_observation_and_bounds():
 
 def test_deterministic_returns_the_plan_mean_stochastic_adds_planner_noise():
     policy = make_policy()
-    obs = th.randn(512, 3)
+    obs = th.randn(1, 3)
     det = policy.act(obs, deterministic=True)
     th.testing.assert_close(det.action, det.mean)
-    # A deterministic plan draws from a generator seeded with DETERMINISTIC_PLAN_SEED: a stochastic
+    # A deterministic plan draws from a generator seeded with DETERMINISTIC_PLAN_SEED (for each row): a stochastic
     # call with the global generator so seeded computes the same plan, then adds the planner noise.
     th.manual_seed(policy.DETERMINISTIC_PLAN_SEED)
     with th.no_grad():
-        plan(policy.world_model, policy.world_model.encode(obs), th.zeros(512, policy.horizon, 2), policy.planner)
+        plan(policy.world_model, policy.world_model.encode(obs), th.zeros(1, policy.horizon, 2), policy.planner)
     eps = th.randn_like(det.action)  # the draw a stochastic decision makes after planning
     th.manual_seed(policy.DETERMINISTIC_PLAN_SEED)
     sto = policy.act(obs, deterministic=False)
     th.testing.assert_close(sto.mean, det.mean)
     th.testing.assert_close(sto.action, (det.mean + det.std * eps).clamp(-1, 1))
-    assert (sto.action - det.action).abs().mean() > 0.01
+    many = policy.act(th.randn(512, 3), deterministic=False)
+    assert (many.action - many.mean).abs().mean() > 0.01
 
 
 def test_deterministic_planning_is_repeatable_and_leaves_the_global_rng_alone():

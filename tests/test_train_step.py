@@ -42,7 +42,14 @@ def _eager_figures():
     obs = th.linspace(-1, 1, 10).reshape(2, 5)
     th.manual_seed(1)
     stochastic = model.policy.act(obs, None, deterministic=False)
-    deterministic = model.policy.act(obs, stochastic.warm_start, deterministic=True)
+    # The recorded deterministic action is the batch's plan on the fixed seed (since issue 38 a deterministic
+    # decision plans each row on it alone, tests/test_evaluation_protocol.py): the same arithmetic, recomputed so.
+    policy = model.policy
+    warm, keep = policy.plan_inputs(obs, stochastic.warm_start, None)
+    assert policy._plan_fn is not None
+    with policy._fixed_rng():
+        deterministic = policy._plan_fn(policy.world_model, obs, warm, keep, policy.planner)
+    deterministic = deterministic._replace(action=deterministic.mean)
     np.random.seed(2)
     th.manual_seed(2)
     model.policy.set_training_mode(True)
