@@ -28,7 +28,7 @@ from sb3_tdmpc_pc2.buffer import TrajectorySamples
 from sb3_tdmpc_pc2.compile import maybe_compile
 from sb3_tdmpc_pc2.losses import world_model_loss
 from sb3_tdmpc_pc2.policy import Act, planned_action
-from sb3_tdmpc_pc2.train_step import AdamGroup, adam_groups, refresh_learning_rates
+from sb3_tdmpc_pc2.train_step import AdamGroup, adam_groups, adam_update, refresh_learning_rates
 
 if TYPE_CHECKING:
     from sb3_tdmpc_pc2.update import UpdateMixin
@@ -304,20 +304,11 @@ def stacked_adam_step(group: AdamGroup, grads: Sequence[th.Tensor]) -> None:
     """:func:`~sb3_tdmpc_pc2.train_step.adam_step` on stacked tensors (in place). The step counts are ``(P,)``, one
     per seed (each model's optimiser state), and equal: the seeds of a pack take their updates together, so the
     bias corrections are the first seed's scalars, as a single model's Adam computes them."""
-    beta1, beta2 = group.beta1, group.beta2
     for param, grad, exp_avg, exp_avg_sq, steps in zip(
         group.params, grads, group.exp_avgs, group.exp_avg_sqs, group.steps, strict=True
     ):
-        param = param.detach()
         steps.add_(1.0)
-        step = steps[0]
-        exp_avg.lerp_(grad, 1.0 - beta1)
-        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-        bias_correction1 = 1.0 - th.pow(beta1, step)
-        bias_correction2_sqrt = (1.0 - th.pow(beta2, step)).sqrt()
-        step_size = group.lr / bias_correction1
-        denom = exp_avg_sq.sqrt().div_(bias_correction2_sqrt).add_(group.eps)
-        param.sub_(exp_avg / denom * step_size)
+        adam_update(group, param.detach(), grad, exp_avg, exp_avg_sq, steps[0])
 
 
 def _named_tensors(module: th.nn.Module) -> list[tuple[str, th.Tensor]]:

@@ -91,18 +91,25 @@ def clip_grads(grads: Sequence[th.Tensor], max_norm: float) -> tuple[list[th.Ten
 
 def adam_step(group: AdamGroup, grads: Sequence[th.Tensor]) -> None:
     """One ``torch.optim.Adam`` step of ``group`` (in place), as the optimiser computes it."""
-    beta1, beta2 = group.beta1, group.beta2
     for param, grad, exp_avg, exp_avg_sq, step in zip(
         group.params, grads, group.exp_avgs, group.exp_avg_sqs, group.steps, strict=True
     ):
         step.add_(1.0)
-        exp_avg.lerp_(grad, 1.0 - beta1)
-        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-        bias_correction1 = 1.0 - th.pow(beta1, step)
-        bias_correction2_sqrt = (1.0 - th.pow(beta2, step)).sqrt()
-        step_size = group.lr / bias_correction1
-        denom = exp_avg_sq.sqrt().div_(bias_correction2_sqrt).add_(group.eps)
-        param.sub_(exp_avg / denom * step_size)
+        adam_update(group, param, grad, exp_avg, exp_avg_sq, step)
+
+
+def adam_update(
+    group: AdamGroup, param: th.Tensor, grad: th.Tensor, exp_avg: th.Tensor, exp_avg_sq: th.Tensor, step: th.Tensor
+) -> None:
+    """Adam's update of one tensor (in place) after its step count was advanced to ``step`` (0-d)."""
+    beta1, beta2 = group.beta1, group.beta2
+    exp_avg.lerp_(grad, 1.0 - beta1)
+    exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
+    bias_correction1 = 1.0 - th.pow(beta1, step)
+    bias_correction2_sqrt = (1.0 - th.pow(beta2, step)).sqrt()
+    step_size = group.lr / bias_correction1
+    denom = exp_avg_sq.sqrt().div_(bias_correction2_sqrt).add_(group.eps)
+    param.sub_(exp_avg / denom * step_size)
 
 
 def gradient_step(

@@ -7,20 +7,10 @@ from dataclasses import asdict, replace
 import numpy as np
 import pytest
 import torch as th
+from test_packing import TINY  # the same tiny model
 
 from sb3_tdmpc_pc2 import TDMPCPC2
 from sb3_tdmpc_pc2.evaluation import protocol
-
-TINY = dict(
-    batch_size=16,
-    horizon=3,
-    num_samples=32,
-    num_elites=4,
-    num_pi_trajs=2,
-    iterations=2,
-    learning_starts=50,
-    policy_kwargs=dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=False),
-)
 
 
 @pytest.fixture(scope="module")
