@@ -109,7 +109,7 @@ class WorldModel(nn.Module):
         nn.init.zeros_(reward_out.weight)
         nn.init.zeros_(reward_out.bias)
         self.q_ensemble.zero_output_layer()
-        self.target_q_ensemble = copy.deepcopy(self.q_ensemble).requires_grad_(False)
+        self.target_q_ensemble = copy.deepcopy(self.q_ensemble).requires_grad_(False).train(False)
         self.register_buffer("bins", bin_centers(num_bins, vmin, vmax), persistent=False)
 
     def train(self, mode: bool = True) -> WorldModel:

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch as th
 from gymnasium import spaces
 
+from sb3_tdmpc_pc2 import TDMPCPC2
 from sb3_tdmpc_pc2.buffer import PlannerReplayBuffer
 from sb3_tdmpc_pc2.experiments import update_lockstep
 
@@ -37,9 +39,62 @@ def _saved_buffer(path: Path, obs_dim: int, action_dim: int) -> Path:
     return path
 
 
+TINY = dict(policy_kwargs=dict(latent_dim=16, mlp_dim=16, enc_dim=16, num_q=2, compile=False))
+
+
 def test_bad_arguments_are_refused(tmp_path):
     with pytest.raises(ValueError, match="--actor-mode 'awac'"):
         update_lockstep.run(tmp_path, tmp_path / "buffer.pkl", "awac", 10, tmp_path / "out.csv")
+    with pytest.raises(ValueError, match="--q-dropout 'sometimes'"):
+        update_lockstep.run(tmp_path, tmp_path / "buffer.pkl", "sac", 10, tmp_path / "out.csv", q_dropout="sometimes")
+
+
+def test_shared_noise_gives_every_agent_the_same_kth_draw_of_a_size():
+    noise = update_lockstep.SharedNoise(seed=3, dropout=0.25)
+    x, y = th.zeros(4, 5), th.zeros(20)
+    noise.begin(7)
+    first = [noise.randn_like(x), noise.randn_like(x), noise.randn_like(y), noise.keep_multiplier(1000, th.float64)]
+    noise.begin(7)  # the second agent's update: the same draws in the same order
+    second = [noise.randn_like(x), noise.randn_like(x), noise.randn_like(y), noise.keep_multiplier(1000, th.float64)]
+    for a, b in zip(first, second, strict=True):
+        assert th.equal(a, b)
+    assert not th.equal(first[0], first[1])  # the k-th draw of a size differs from the (k+1)-th
+    assert not th.equal(first[0].flatten(), first[2])  # and draws of other sizes have streams of their own
+    noise.begin(8)
+    assert not th.equal(noise.randn_like(x), first[0])
+    mask = first[3]
+    assert set(mask.unique().tolist()) == {0.0, 1 / 0.75} and 0.18 < float((mask == 0).float().mean()) < 0.32
+    with noise.probe():  # fixed draws across updates, no dropout
+        probe = noise.randn_like(x)
+        assert th.equal(noise.keep_multiplier(10, th.float32), th.ones(10))
+    noise.begin(9)
+    with noise.probe():
+        assert th.equal(noise.randn_like(x), probe)
+
+
+def test_a_fresh_models_target_q_ensemble_is_out_of_training_mode():
+    # The target heads never drop; before this, a fresh policy's first set_training_mode(True) returned early
+    # and left them in training mode until the first set_training_mode(False).
+    model = TDMPCPC2("TDMPCPolicy", "envs:cartpole-swingup", **TINY)
+    world_model = model.policy.world_model
+    assert not world_model.target_q_ensemble.training
+    model.policy.set_training_mode(True)
+    assert world_model.q_ensemble.training and not world_model.target_q_ensemble.training
+
+
+def test_from_the_same_weights_and_noise_the_first_updates_agree(tmp_path, reference_checkout):
+    buffer = _saved_buffer(tmp_path / "buffer.pkl", 5, 1)  # cartpole-swingup's shapes
+    rows = update_lockstep.run(
+        reference_checkout, buffer, "residual", 5, tmp_path / "out.csv", env="cartpole-swingup", every=1, band=True
+    )
+    assert len(rows) == 5
+    for row in rows:
+        assert row["reference_our_param_diff"] < 1e-5
+        for quantity in ("q_scale", "q_mean", "pi_log_prob", "pi_std"):
+            ours = row[f"our_{quantity}"]
+            assert abs(row[f"reference_{quantity}"] - ours) <= 1e-4 * (1 + abs(ours))
+    # the band (ours on another batch stream) moves away at once: the data, not the code, set it
+    assert rows[-1]["our_band_param_diff"] > 100 * rows[-1]["reference_our_param_diff"]
 
 
 def test_both_agents_update_on_the_same_windows(tmp_path, reference_checkout):
@@ -54,7 +109,9 @@ def test_both_agents_update_on_the_same_windows(tmp_path, reference_checkout):
         every=10,
     )
     table = pd.read_csv(tmp_path / "out.csv")
-    assert list(table.columns) == list(update_lockstep.COLUMNS) and table["updates"].tolist() == [10, 20]
-    assert len(rows) == 2 and all(np.isfinite(list(row.values())).all() for row in rows)
+    assert list(table.columns) == list(update_lockstep.COLUMNS) and table["updates"].tolist() == [1, 10, 20]
+    assert len(rows) == 3
+    for row in rows:  # without --band its columns are empty
+        assert all(np.isfinite(value) == ("band" not in key) for key, value in row.items())
     # both start from zero-initialised Q output layers and learn from the same rewards: Q moves off 0 alike
     assert rows[-1]["reference_q_mean"] > 0 and rows[-1]["our_q_mean"] > 0

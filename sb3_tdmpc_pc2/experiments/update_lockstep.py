@@ -1,17 +1,32 @@
 """The reference agent's updates and ours on the same replay data, side by side over thousands of updates.
 
 ``python -m sb3_tdmpc_pc2.experiments.update_lockstep --reference-path DIR --buffer RUN/checkpoint/replay_buffer_N.pkl
---actor-mode sac --updates 3000 --out lockstep.csv`` loads a replay buffer that one of ``compare``'s runs saved
-(real transitions with the planner's stored mean and std), builds the reference's agent (a checkout of
-``DarthUtopian/tdmpc_square_public`` given by path) and our model at the same small configuration, each from its
-own random initialisation, and updates both on windows drawn by the same sampler from that buffer. Every
-``--every`` updates it writes a row: the running Q scales ``S_q`` and the mean and spread of Q(h(s), π(h(s))) over a
-fixed set of 256 probe states, for both.
+--actor-mode residual --updates 3000 --band --out lockstep.csv`` loads a replay buffer that one of ``compare``'s runs
+saved (real transitions with the planner's stored mean and std), builds the reference's agent (a checkout of
+``DarthUtopian/tdmpc_square_public`` given by path) and our model at the same small configuration, and updates both
+on the same windows: one batch per update, drawn once and given to both.
+
+By default (``--init shared --noise shared``) they also start from the same weights (ours, copied into the
+reference) and draw the same noise: π's Gaussian noise and the Q ensemble's dropout masks come from one
+:class:`SharedNoise` stream, keyed by the draw's size and its order within the update, so that the k-th draw of a
+given size is the same tensor in both codes. The two codes then differ only in how they compute, and the rows show
+how long float rounding takes to grow into a visible difference. ``--band`` adds a third agent: our code again,
+from the same weights and noise, on a second batch stream, so that "within noise" is a measured band (how far the
+same code moves when only the data differ).
+
+The reference's Q dropout is always on: its ``Ensemble`` runs a copy of the first head made at construction, whose
+training flag no later ``train()``/``eval()`` reaches, so every Q evaluation (TD targets, target heads, planning)
+drops entries. Ours drops only in the online heads during training. ``--q-dropout train`` (default) runs the
+reference with ours; ``--q-dropout always`` runs ours with the reference's. ``--noise own`` leaves both codes'
+own draws (and the reference's dropout) as they are.
+
+Every ``--every`` updates it writes a row: for each agent the running Q scale ``S_q``, the mean and spread of
+Q(h(s), π(h(s))) over a fixed set of 256 probe states, the mean log-likelihood of π's sample there and π's mean
+standard deviation (the probes use fixed noise and no dropout), and the largest parameter difference between the
+reference and ours (and between ours on the two streams).
 
 Equal single updates on identical inputs are tested against recorded values (``tests/test_equivalence.py``);
-this measures whether the two codes also *learn* alike from the same data over many updates, with their own
-random draws (dropout, π's noise, the Q heads' choice) — what a whole-run difference between the two training
-loops would otherwise leave open.
+this measures whether the two codes also *learn* alike from the same data over many updates.
 """
 
 from __future__ import annotations
@@ -22,34 +37,261 @@ import io
 import os
 import pickle
 import sys
-from collections.abc import Sequence
+import zlib
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
+from torch import nn
 
 from sb3_tdmpc_pc2.atomic import write_atomically
 
+#: the quantities read off each agent at a row
+QUANTITIES = ("q_scale", "q_mean", "q_std", "pi_log_prob", "pi_std")
+AGENTS = ("reference", "our", "band")
 COLUMNS = (
     "updates",
-    "reference_q_scale",
-    "our_q_scale",
-    "reference_q_mean",
-    "our_q_mean",
-    "reference_q_std",
-    "our_q_std",
+    *(f"{agent}_{quantity}" for agent in AGENTS for quantity in QUANTITIES),
+    "reference_our_param_diff",
+    "our_band_param_diff",
 )
+Q_DROPOUT_MODES = ("train", "always")
 
 
-class _SameWindows:
-    """The reference buffer's ``sample()`` over our buffer: (obs, action, mu, std, reward, task), time-major."""
+class SharedNoise:
+    """One stream of π noise and dropout masks for several agents that make the same draws in the same order.
 
-    def __init__(self, buffer: Any, batch_size: int) -> None:
+    ``begin(update)`` starts an update's draws; the k-th draw of a given size within it is the same tensor for
+    every agent (a generator seeded by ``(seed, update, kind, size, k)``). ``probe()`` makes draws fixed across
+    updates and turns dropout off, for reading the agents off at the same probe states.
+    """
+
+    def __init__(self, seed: int = 0, dropout: float = 0.01) -> None:
+        self.seed, self.dropout = seed, dropout
+        self.update = 0
+        self.counts: dict[tuple[str, int], int] = {}
+        self.probing = False
+
+    def begin(self, update: int) -> None:
+        self.update, self.counts = update, {}
+
+    @contextmanager
+    def probe(self) -> Iterator[None]:
+        saved = self.update, self.counts, self.probing
+        self.update, self.counts, self.probing = -1, {}, True
+        try:
+            yield
+        finally:
+            self.update, self.counts, self.probing = saved
+
+    def _generator(self, kind: str, numel: int) -> th.Generator:
+        k = self.counts.get((kind, numel), 0)
+        self.counts[(kind, numel)] = k + 1
+        key = f"{self.seed}/{self.update}/{kind}/{numel}/{k}".encode()
+        return th.Generator().manual_seed(zlib.crc32(key) * 1_000_003 + self.update)
+
+    def randn_like(self, x: th.Tensor, **_: Any) -> th.Tensor:
+        noise = th.randn(x.shape, generator=self._generator("randn", x.numel()), dtype=x.dtype)
+        return noise.to(x.device)
+
+    def keep_multiplier(self, numel: int, dtype: th.dtype) -> th.Tensor:
+        """``(numel,)`` of ``1 / (1 - p)``, each entry 0 with probability ``p``; ones while probing."""
+        if self.probing:
+            return th.ones(numel, dtype=dtype)
+        uniform = th.rand(numel, generator=self._generator("dropout", numel), dtype=th.float64)
+        return (uniform >= self.dropout).to(dtype) / (1.0 - self.dropout)
+
+
+class _SameBatches:
+    """Windows of our buffer, one per update from a stream of its own, in both codes' forms."""
+
+    def __init__(self, buffer: Any, batch_size: int, seed: int) -> None:
         self.buffer, self.batch_size = buffer, batch_size
+        self.state = np.random.RandomState(seed).get_state()  # SB3's buffers sample from np.random
+        self.current: Any = None
 
-    def sample(self) -> tuple[Any, ...]:
-        data = self.buffer.sample(self.batch_size)
+    def next(self) -> Any:
+        saved = np.random.get_state()
+        np.random.set_state(self.state)
+        try:
+            self.current = self.buffer.sample(self.batch_size)
+        finally:
+            self.state = np.random.get_state()
+            np.random.set_state(saved)
+        return self.current
+
+    def sample(self, *_: Any, **__: Any) -> Any:
+        """The current batch: ``sample()`` of our buffer's interface (``_update`` calls it)."""
+        return self.current
+
+    def reference_sample(self) -> tuple[Any, ...]:
+        """The current batch as the reference buffer's ``sample()``: (obs, action, mu, std, reward, task)."""
+        data = self.current
         return data.observations, data.actions, data.plan_mean, data.plan_std, data.rewards, None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.buffer, name)
+
+
+class _ReferenceSampler:
+    def __init__(self, batches: _SameBatches) -> None:
+        self.sample = batches.reference_sample
+
+
+def copy_weights_to_reference(world_model: Any, reference_model: Any) -> None:
+    """Set the reference world model's parameters to ours (encoder, dynamics, reward, π, Q and target Q).
+
+    :raises ValueError: where a shape does not match (the two were built at different sizes)
+    """
+
+    def copy(target: th.Tensor, source: th.Tensor, name: str) -> None:
+        if target.shape != source.shape:
+            raise ValueError(f"{name}: the reference has {tuple(target.shape)}, ours {tuple(source.shape)}.")
+        with th.no_grad():
+            target.copy_(source)
+
+    pairs = (
+        ("encoder", reference_model._encoder["state"], world_model.encoder),
+        ("dynamics", reference_model._dynamics, world_model.dynamics),
+        ("reward", reference_model._reward, world_model.reward),
+        ("pi", reference_model._pi, world_model.pi),
+    )
+    for name, theirs, ours in pairs:
+        their_params, our_params = list(theirs.parameters()), list(ours.parameters())
+        if len(their_params) != len(our_params):
+            raise ValueError(f"{name}: {len(their_params)} parameters in the reference, {len(our_params)} in ours.")
+        for i, (target, source) in enumerate(zip(their_params, our_params, strict=True)):
+            copy(target, source, f"{name}[{i}]")
+    for name, theirs, ours in (
+        ("Q", reference_model._Qs, world_model.q_ensemble),
+        ("target Q", reference_model._target_Qs, world_model.target_q_ensemble),
+    ):
+        for target, source in zip(theirs.params, _ensemble_as_reference(ours), strict=True):
+            copy(target, source, name)
+
+
+def _ensemble_as_reference(ensemble: Any) -> list[th.Tensor]:
+    """Our stacked Q ensemble's parameters in the reference's order and layout (per layer: weight
+    ``(members, out, in)``, bias, LayerNorm weight and bias ``(members, out)``; the output layer has no LayerNorm)."""
+    out = []
+    for i, weight in enumerate(ensemble.weights):
+        out.append(weight.permute(1, 2, 0) if i == 0 else weight.transpose(1, 2))
+        out.append(ensemble.biases[i].squeeze(1))
+        if i < len(ensemble.ln_weights):
+            out += [ensemble.ln_weights[i].squeeze(1), ensemble.ln_biases[i].squeeze(1)]
+    return out
+
+
+def _reference_parameters(reference_model: Any) -> list[th.Tensor]:
+    return [
+        *reference_model._encoder["state"].parameters(),
+        *reference_model._dynamics.parameters(),
+        *reference_model._reward.parameters(),
+        *reference_model._pi.parameters(),
+        *reference_model._Qs.params,
+    ]
+
+
+def _our_parameters(world_model: Any) -> list[th.Tensor]:
+    return [
+        *world_model.encoder.parameters(),
+        *world_model.dynamics.parameters(),
+        *world_model.reward.parameters(),
+        *world_model.pi.parameters(),
+        *_ensemble_as_reference(world_model.q_ensemble),
+    ]
+
+
+def max_difference(first: Sequence[th.Tensor], second: Sequence[th.Tensor]) -> float:
+    """The largest absolute entry-wise difference over two equally laid out parameter lists."""
+    return max(float((a.detach() - b.detach()).abs().max()) for a, b in zip(first, second, strict=True))
+
+
+class _DropoutFromNoise(nn.Module):
+    """Stands in for the reference Q ensemble's ``nn.Dropout``: one head's slice of a mask for all heads."""
+
+    def __init__(self, noise: SharedNoise, mode: str) -> None:
+        super().__init__()
+        self.noise, self.mode = noise, mode
+        self.head, self.heads, self.online_training = 0, 1, True
+        self.mask: th.Tensor | None = None
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if self.mode == "train" and not self.online_training:
+            return x
+        if self.head == 0:
+            self.mask = self.noise.keep_multiplier(self.heads * x.numel(), x.dtype)
+        assert self.mask is not None
+        return x * self.mask.view(self.heads, *x.shape)[self.head]
+
+
+def _share_reference_noise(agent: Any, noise: SharedNoise, mode: str) -> None:
+    """Make the reference agent draw π's noise and Q's dropout masks from ``noise``.
+
+    Its Q ensembles (a vmap over a copy of the first head) are evaluated head by head instead, the same
+    arithmetic, so that each head takes its slice of one mask drawn for all heads in our layout.
+    """
+    model = agent.model
+    function = model._Qs.vmap.__wrapped__  # combine_state_for_ensemble's functional copy of the first head
+    dropout = _DropoutFromNoise(noise, mode)
+    replaced = 0
+    for module in function.stateless_model.modules():
+        if isinstance(getattr(module, "dropout", None), nn.Dropout):
+            module.dropout = dropout
+            replaced += 1
+    if replaced != 1:
+        raise ValueError(f"expected one dropout in the reference's Q head, found {replaced}")
+
+    def looped(ensemble: Any, online: bool) -> Callable[..., th.Tensor]:
+        def forward(*args: Any) -> th.Tensor:
+            heads = len(ensemble.params[0])
+            dropout.heads, outputs = heads, []
+            dropout.online_training = online and ensemble.training
+            for head in range(heads):
+                dropout.head = head
+                outputs.append(function([p[head] for p in ensemble.params], (), *args))
+            return th.stack(outputs)
+
+        return forward
+
+    model._Qs.forward = looped(model._Qs, online=True)
+    model._target_Qs.forward = looped(model._target_Qs, online=False)
+
+
+def _share_our_noise(model: Any, noise: SharedNoise, mode: str) -> Callable[[], None]:
+    """Make our model draw π's noise and dropout masks from ``noise``; returns the mode setter to call after each
+    ``set_training_mode`` (``always``: every Q ensemble drops, as the reference's)."""
+    world_model = model.policy.world_model
+    world_model.random_q_heads = lambda n=2: th.arange(n)  # both heads of num_q = 2, in the reference's order
+
+    def set_modes() -> None:
+        if mode == "always" and not noise.probing:
+            world_model.q_ensemble.train(True)
+            world_model.target_q_ensemble.train(True)
+
+    return set_modes
+
+
+@contextmanager
+def _drawing_from(noise: SharedNoise) -> Iterator[None]:
+    """Route ``th.randn_like`` (π's noise in both codes) and our ``layers.dropout`` through ``noise``."""
+    from sb3_tdmpc_pc2 import layers
+
+    saved_randn_like, saved_dropout = th.randn_like, layers.dropout
+
+    def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
+        if not training or p == 0.0:
+            return x
+        return x * noise.keep_multiplier(x.numel(), x.dtype).view(x.shape)
+
+    th.randn_like, layers.dropout = noise.randn_like, dropout  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        th.randn_like, layers.dropout = saved_randn_like, saved_dropout
 
 
 def run(
@@ -62,13 +304,17 @@ def run(
     every: int = 250,
     seed: int = 0,
     conf_dir: Path = Path("zoo_configs/cpu_small"),
+    init: str = "shared",
+    noise: str = "shared",
+    q_dropout: str = "train",
+    band: bool = False,
 ) -> list[dict[str, float]]:
-    """Update both agents ``updates`` times on ``buffer_path``'s data; write and return the rows.
+    """Update the agents ``updates`` times on ``buffer_path``'s data; write and return the rows.
 
-    :raises ValueError: for an unknown ``actor_mode`` or a buffer of another env's shapes
+    :raises ValueError: for an unknown ``actor_mode``, ``init``, ``noise`` or ``q_dropout``, or a buffer of
+        another env's shapes
     """
     import gymnasium as gym
-    import torch as th
 
     import envs  # noqa: F401  (registers the DMControl IDs)
     from sb3_tdmpc_pc2 import TDMPC2, TDMPCPC2
@@ -79,6 +325,13 @@ def run(
 
     if actor_mode not in ("sac", "residual"):
         raise ValueError(f"--actor-mode {actor_mode!r}: choose sac (TD-MPC2) or residual (TD-M(PC)^2).")
+    for flag, value, choices in (
+        ("--init", init, ("shared", "own")),
+        ("--noise", noise, ("shared", "own")),
+        ("--q-dropout", q_dropout, Q_DROPOUT_MODES),
+    ):
+        if value not in choices:
+            raise ValueError(f"{flag} {value!r}: choose one of {', '.join(choices)}.")
     root = str(find_reference_package(Path(reference_path)))
     if root not in sys.path:
         sys.path.insert(0, root)
@@ -101,58 +354,123 @@ def run(
     agent.cfg.episode_length = episode_length
     agent.discount = agent._get_discount(episode_length)
     algorithm = TDMPCPC2 if actor_mode == "residual" else TDMPC2
-    model = algorithm(
-        "TDMPCPolicy",
-        gym_env,
-        seed=seed,
-        batch_size=batch_size,
-        horizon=settings["horizon"],
-        num_samples=settings["num_samples"],
-        num_elites=settings["num_elites"],
-        num_pi_trajs=settings["num_pi_trajs"],
-        iterations=settings["iterations"],
-        discount=episode_discount(episode_length),
-        learning_starts=0,
-        buffer_size=batch_size + buffer.horizon,
-        policy_kwargs=dict(
-            latent_dim=settings["latent_dim"],
-            mlp_dim=settings["mlp_dim"],
-            enc_dim=settings["enc_dim"],
-            num_q=settings["num_q"],
-            compile=False,
-        ),
-    )
-    model.replay_buffer = buffer
+
+    def our_model() -> Any:
+        model = algorithm(
+            "TDMPCPolicy",
+            gym_env,
+            seed=seed,
+            batch_size=batch_size,
+            horizon=settings["horizon"],
+            num_samples=settings["num_samples"],
+            num_elites=settings["num_elites"],
+            num_pi_trajs=settings["num_pi_trajs"],
+            iterations=settings["iterations"],
+            discount=episode_discount(episode_length),
+            learning_starts=0,
+            buffer_size=batch_size + buffer.horizon,
+            policy_kwargs=dict(
+                latent_dim=settings["latent_dim"],
+                mlp_dim=settings["mlp_dim"],
+                enc_dim=settings["enc_dim"],
+                num_q=settings["num_q"],
+                compile=False,
+            ),
+        )
+        if settings["num_q"] != 2 and noise == "shared":
+            raise ValueError("--noise shared takes the two Q heads in order, which needs num_q = 2.")
+        return model
+
+    ours = our_model()
+    batches = _SameBatches(buffer, batch_size, seed)
+    ours.replay_buffer = batches
+    if init == "shared":
+        copy_weights_to_reference(ours.policy.world_model, agent.model)
+    shared = SharedNoise(seed)
+    set_modes = {"our": lambda: None, "band": lambda: None}
+    if noise == "shared":
+        _share_reference_noise(agent, shared, q_dropout)
+        set_modes["our"] = _share_our_noise(ours, shared, q_dropout)
+    other = None
+    if band:
+        other = our_model()
+        other.policy.world_model.load_state_dict(ours.policy.world_model.state_dict())
+        other.replay_buffer = _SameBatches(buffer, batch_size, seed + 1)
+        if noise == "shared":
+            set_modes["band"] = _share_our_noise(other, shared, q_dropout)
+    reference_sampler = _ReferenceSampler(batches)
     state = np.random.get_state()
     np.random.seed(seed + 10_000)
     probe = buffer.sample(256).observations[0]
     np.random.set_state(state)
-    windows = _SameWindows(buffer, batch_size)
-    world_model = model.policy.world_model
-    rows: list[dict[str, float]] = []
-    for done in range(1, updates + 1):
-        agent.update(windows)
+
+    def our_row(model: Any) -> dict[str, float]:
+        world_model = model.policy.world_model
+        latent = world_model.encode(probe)
+        policy = world_model.policy(latent)
+        q = two_hot_inv(world_model.q_logits(latent, policy.action), world_model.bins).mean(0)
+        return {
+            "q_scale": float(model.policy.scale.value),
+            "q_mean": float(q.mean()),
+            "q_std": float(q.std()),
+            "pi_log_prob": float(policy.log_prob.mean()),
+            "pi_std": float(policy.log_std.exp().mean()),
+        }
+
+    def reference_row() -> dict[str, float]:
+        model = agent.model
+        z = model.encode(probe, None)
+        _, pi, log_pi, log_std = model.pi(z, None)
+        q = model.Q(z, pi, None, return_type="avg")
+        return {
+            "q_scale": float(agent.scale.value),
+            "q_mean": float(q.mean()),
+            "q_std": float(q.std()),
+            "pi_log_prob": float(log_pi.mean()),
+            "pi_std": float(log_std.exp().mean()),
+        }
+
+    def our_update(model: Any, name: str, done: int) -> None:
+        shared.begin(done)
         model.policy.set_training_mode(True)
+        set_modes[name]()
         model._update(batch_size)
         model.policy.set_training_mode(False)
-        if done % every == 0 or done == updates:
-            with th.no_grad():
-                z = agent.model.encode(probe, None)
-                q_reference = agent.model.Q(z, agent.model.pi(z, None)[1], None, return_type="avg")
-                latent = world_model.encode(probe)
-                q_ours = two_hot_inv(world_model.q_logits(latent, world_model.policy(latent).action), world_model.bins)
-                q_ours = q_ours.mean(0)
-            row = {
-                "updates": float(done),
-                "reference_q_scale": float(agent.scale.value),
-                "our_q_scale": float(model.policy.scale.value),
-                "reference_q_mean": float(q_reference.mean()),
-                "our_q_mean": float(q_ours.mean()),
-                "reference_q_std": float(q_reference.std()),
-                "our_q_std": float(q_ours.std()),
-            }
-            rows.append(row)
-            print(", ".join(f"{key} {value:.3g}" for key, value in row.items()), flush=True)
+
+    rows: list[dict[str, float]] = []
+    with _drawing_from(shared) if noise == "shared" else _no_change():
+        for done in range(1, updates + 1):
+            batches.next()
+            shared.begin(done)
+            agent.update(reference_sampler)
+            our_update(ours, "our", done)
+            if other is not None:
+                other.replay_buffer.next()
+                our_update(other, "band", done)
+            if done % every == 0 or done == updates or done == 1:
+                # the probes: each agent's with the same fixed noise, and no dropout (the reference's Q drops in
+                # eval mode too)
+                with th.no_grad():
+                    with shared.probe():
+                        values = {"reference": reference_row()}
+                    with shared.probe():
+                        values["our"] = our_row(ours)
+                    if other is not None:
+                        with shared.probe():
+                            values["band"] = our_row(other)
+                row: dict[str, float] = {"updates": float(done)}
+                for name in AGENTS:
+                    for quantity in QUANTITIES:
+                        row[f"{name}_{quantity}"] = values.get(name, {}).get(quantity, float("nan"))
+                our_params = _our_parameters(ours.policy.world_model)
+                row["reference_our_param_diff"] = max_difference(_reference_parameters(agent.model), our_params)
+                row["our_band_param_diff"] = (
+                    max_difference(our_params, _our_parameters(other.policy.world_model))
+                    if other is not None
+                    else float("nan")
+                )
+                rows.append(row)
+                print(", ".join(f"{key} {value:.4g}" for key, value in row.items()), flush=True)
     text = io.StringIO()
     writer = csv.DictWriter(text, COLUMNS, lineterminator="\n")
     writer.writeheader()
@@ -162,11 +480,16 @@ def run(
     return rows
 
 
+@contextmanager
+def _no_change() -> Iterator[None]:
+    yield
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_tdmpc_pc2.experiments.update_lockstep",
-        description="The reference agent's updates and ours on the same saved replay data, each from its own "
-        "initialisation: S_q and Q over the updates, as CSV.",
+        description="The reference agent's updates and ours on the same saved replay data (the same batches; by "
+        "default the same initial weights and the same noise): S_q, Q and pi over the updates, as CSV.",
     )
     parser.add_argument("--reference-path", type=Path, required=True, help="a checkout of tdmpc_square_public")
     parser.add_argument("--buffer", type=Path, required=True, help="a replay_buffer_N.pkl of a compare run")
@@ -176,6 +499,25 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--every", type=int, default=250)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--conf-dir", type=Path, default=Path("zoo_configs/cpu_small"))
+    parser.add_argument(
+        "--init", choices=("shared", "own"), default="shared", help="shared: the reference starts from our weights"
+    )
+    parser.add_argument(
+        "--noise",
+        choices=("shared", "own"),
+        default="shared",
+        help="shared: pi's noise and Q's dropout masks from one stream for both codes; own: each code's own draws",
+    )
+    parser.add_argument(
+        "--q-dropout",
+        choices=Q_DROPOUT_MODES,
+        default="train",
+        help="with --noise shared: train (ours: online Q heads in training only) or always (the reference's: every "
+        "Q evaluation)",
+    )
+    parser.add_argument(
+        "--band", action="store_true", help="also run our code on a second batch stream (the noise band)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="the CSV file to write")
     return parser.parse_args(argv)
@@ -197,6 +539,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         args.every,
         args.seed,
         args.conf_dir,
+        args.init,
+        args.noise,
+        args.q_dropout,
+        args.band,
     )
     print(f"wrote {args.out}")
 
