@@ -115,3 +115,24 @@ def test_both_agents_update_on_the_same_windows(tmp_path, reference_checkout):
         assert all(np.isfinite(value) == ("band" not in key) for key, value in row.items())
     # both start from zero-initialised Q output layers and learn from the same rewards: Q moves off 0 alike
     assert rows[-1]["reference_q_mean"] > 0 and rows[-1]["our_q_mean"] > 0
+
+
+def test_the_summary_says_where_the_two_codes_part(tmp_path):
+    updates = np.arange(1, 11) * 100
+    columns: dict[str, object] = {"updates": updates}
+    for quantity in update_lockstep.QUANTITIES:
+        columns[f"our_{quantity}"] = np.ones(10)
+        columns[f"band_{quantity}"] = np.full(10, 2.0)  # the band: 1.0 apart
+        columns[f"reference_{quantity}"] = np.ones(10)
+    columns["reference_q_mean"] = np.where(updates >= 700, 1.5, 1.01)  # apart by 0.5 from 700 updates on
+    columns["reference_our_param_diff"] = np.full(10, 1e-6)
+    columns["our_band_param_diff"] = np.full(10, 0.5)
+    table = pd.DataFrame(columns)[list(update_lockstep.COLUMNS)]
+    table.to_csv(tmp_path / "run.csv", index=False)
+    summary = update_lockstep.tracking_summary(tmp_path / "run.csv")
+    rows = {line.split(" | ")[0].strip("| "): line for line in summary.splitlines() if line.startswith("| ")}
+    assert "| 700 updates |" in rows["q_mean"] and "| 0.5 |" in rows["q_mean"]
+    assert "not parted" in rows["q_scale"] and "not parted" in rows["parameters (max abs)"]
+    table.assign(band_q_mean=np.nan).to_csv(tmp_path / "no_band.csv", index=False)
+    with pytest.raises(ValueError, match="--band"):
+        update_lockstep.tracking_summary(tmp_path / "no_band.csv")

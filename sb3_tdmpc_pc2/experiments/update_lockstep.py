@@ -485,14 +485,56 @@ def _no_change() -> Iterator[None]:
     yield
 
 
+#: a quantity "tracks" while the reference-ours difference stays below this fraction of the band's level
+TRACKING_FRACTION = 0.1
+
+
+def tracking_summary(path: Path) -> str:
+    """How long the reference and ours track in a ``--band`` run's CSV, as a Markdown table.
+
+    Per quantity (and the parameters): the band's level (the median over rows, after the first, of the difference
+    between ours on the two batch streams), the largest reference-ours difference, and the first row at which that
+    difference exceeds :data:`TRACKING_FRACTION` of the band's level (where the two codes part), if any.
+
+    :raises ValueError: for a CSV without the band's columns (a run without ``--band``)
+    """
+    import pandas as pd
+
+    table = pd.read_csv(path)
+    if table["band_q_mean"].isna().all():
+        raise ValueError(f"{path} has no band columns: rerun update_lockstep with --band.")
+    pairs = [(quantity, f"reference_{quantity}", f"our_{quantity}", f"band_{quantity}") for quantity in QUANTITIES]
+    lines = [
+        f"`{path.name}`, {int(table['updates'].iloc[-1])} updates:",
+        "",
+        "| quantity | band level | largest reference - ours | parted at | last: reference, ours, band |",
+        "|---|---|---|---|---|",
+    ]
+
+    def line(name: str, pair: Any, band: Any, last: str) -> str:
+        level = float(band.iloc[1:].median())
+        parted = table["updates"][pair > TRACKING_FRACTION * level]
+        where = f"{int(parted.iloc[0])} updates" if len(parted) else "not parted"
+        return f"| {name} | {level:.3g} | {float(pair.max()):.3g} | {where} | {last} |"
+
+    for quantity, reference, ours, band in pairs:
+        last = table.iloc[-1]
+        values = f"{last[reference]:.4g}, {last[ours]:.4g}, {last[band]:.4g}"
+        lines.append(line(quantity, (table[reference] - table[ours]).abs(), (table[ours] - table[band]).abs(), values))
+    last = table.iloc[-1]
+    values = f"{last['reference_our_param_diff']:.3g} (reference - ours), {last['our_band_param_diff']:.3g} (band)"
+    lines.append(line("parameters (max abs)", table["reference_our_param_diff"], table["our_band_param_diff"], values))
+    return "\n".join(lines) + "\n"
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_tdmpc_pc2.experiments.update_lockstep",
         description="The reference agent's updates and ours on the same saved replay data (the same batches; by "
         "default the same initial weights and the same noise): S_q, Q and pi over the updates, as CSV.",
     )
-    parser.add_argument("--reference-path", type=Path, required=True, help="a checkout of tdmpc_square_public")
-    parser.add_argument("--buffer", type=Path, required=True, help="a replay_buffer_N.pkl of a compare run")
+    parser.add_argument("--reference-path", type=Path, help="a checkout of tdmpc_square_public")
+    parser.add_argument("--buffer", type=Path, help="a replay_buffer_N.pkl of a compare run")
     parser.add_argument("--env", default="quadruped-walk", help="the buffer's task (default quadruped-walk)")
     parser.add_argument("--actor-mode", choices=("sac", "residual"), default="sac")
     parser.add_argument("--updates", type=int, default=3000)
@@ -519,12 +561,24 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--band", action="store_true", help="also run our code on a second batch stream (the noise band)"
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    parser.add_argument("--out", type=Path, required=True, help="the CSV file to write")
-    return parser.parse_args(argv)
+    parser.add_argument("--out", type=Path, help="the CSV file to write")
+    parser.add_argument(
+        "--summarize",
+        type=Path,
+        nargs="+",
+        help="instead of a run: how long the reference and ours track in these --band runs' CSVs (Markdown)",
+    )
+    args = parser.parse_args(argv)
+    if not args.summarize and (args.reference_path is None or args.buffer is None or args.out is None):
+        parser.error("a run needs --reference-path, --buffer and --out (or give --summarize CSV ...)")
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.summarize:
+        print("\n".join(tracking_summary(path) for path in args.summarize), end="")
+        return
     os.environ.setdefault("MUJOCO_GL", "egl")
     from sb3_tdmpc_pc2.presets import choose_threads
 
