@@ -137,6 +137,33 @@ def test_published_evaluations_round_trip_and_stand_in_for_the_runs(runs: Path) 
         read_evaluations(runs / "compare" / "task-a" / "evaluations.csv", ["z"], range(3))
 
 
+def test_a_table_with_runs_of_both_protocols_is_read_one_protocol_at_a_time(runs: Path) -> None:
+    import pandas as pd
+
+    from sb3_tdmpc_pc2.experiments.evaluations import load_runs, read_evaluations, write_evaluations
+
+    folder = runs / "compare" / "task-a"
+    write_evaluations(folder / "evaluations.csv", load_runs(folder, ["x", "y"], range(3)))
+    fixed = pd.read_csv(folder / "evaluations.csv").assign(protocol="fixed")
+    paper = fixed.assign(protocol="paper", mean_reward=fixed["mean_reward"] + 1000.0)
+    pd.concat([fixed, paper]).to_csv(folder / "evaluations.csv", index=False)
+    with pytest.raises(ValueError, match=r"holds x's evaluations under more than one protocol \(fixed, paper\)"):
+        read_evaluations(folder / "evaluations.csv", ["x"], range(3))
+    for protocol, offset in (("fixed", 0.0), ("paper", 1000.0)):
+        back = read_evaluations(folder / "evaluations.csv", ["x"], range(3), protocol)
+        np.testing.assert_allclose(
+            back["x"]["mean_reward"] - offset, load_runs(folder, ["x"], range(3))["x"]["mean_reward"]
+        )
+        assert set(back["x"]["protocol"]) == {protocol}
+    import shutil
+
+    shutil.rmtree(folder / "runs")
+    assert aggregate.load_task(runs / "compare", "task-a", ["x", "y"], 3, 100) is None
+    reason = aggregate.missing_reason(runs / "compare", "task-a", ["x", "y"], 3, 100)
+    assert "more than one protocol" in reason and "--protocol" in reason
+    assert aggregate.load_task(runs / "compare", "task-a", ["x", "y"], 3, 100, "paper") is not None
+
+
 def test_tasks_from_an_earlier_scores_file(runs: Path) -> None:
     import shutil
 

@@ -114,3 +114,19 @@ def test_the_notes_start_after_a_blank_line(tmp_path):
     notes.write_text("## How\n")
     page = fidelity.publish("quadruped-walk", paths, tmp_path / "out", [25000], reps=50, notes=notes)
     assert "|\n\n## How\n" in page
+
+
+def test_our_arms_under_both_protocols_are_compared_one_protocol_at_a_time(tmp_path):
+    fixed = pd.read_csv(_table(tmp_path, "fixed", "tdmpcpc2", [100.0, 120.0, 140.0])).assign(protocol="fixed")
+    paper = pd.read_csv(_table(tmp_path, "paper", "tdmpcpc2", [500.0, 520.0, 540.0])).assign(protocol="paper")
+    (tmp_path / "fixed.csv").write_text(fixed.to_csv(index=False))
+    (tmp_path / "paper.csv").write_text(paper.to_csv(index=False))
+    paths = [tmp_path / "fixed.csv", tmp_path / "paper.csv", _table(tmp_path, "ref", "reference_tdmpcpc2", [510.0])]
+    with pytest.raises(ValueError, match=r"tdmpcpc2 has evaluations under more than one protocol \(fixed, paper\)"):
+        fidelity.publish("quadruped-walk", paths, tmp_path / "out", [25000], reps=100)
+    page = fidelity.publish("quadruped-walk", paths, tmp_path / "out", [25000], reps=100, protocol="paper")
+    assert "| 25000 | `tdmpcpc2` | 3 | 500.0, 520.0, 540.0 |" in page and "100.0, 120.0" not in page
+    assert "`tdmpcpc2` paper" in page
+    assert len(pd.read_csv(tmp_path / "out" / "evaluations.csv")) == 2 * 3 * 2 + 2  # every row of every input
+    with pytest.raises(ValueError, match="no evaluations of tdmpcpc2 under protocol fixed"):
+        fidelity.publish("quadruped-walk", paths[1:], tmp_path / "out", [25000], reps=100, protocol="fixed")

@@ -14,6 +14,12 @@ does (fresh noise each call, the chosen elite's first action). It prints each ep
 per evaluation, as ``compare``) the way :class:`~sb3_tdmpc_pc2.callbacks.ValueBiasCallback` did before round 7,
 reseeding its env at every evaluation (so every evaluation saw the same 5 initial states), and as it does now,
 seeding only the first reset; it prints each evaluation's mean return both ways.
+
+``python -m tools.loop_checks q-dropout --reference-path REF`` evaluates the reference agent's Q ensemble
+(online and target heads) twice on the same inputs in eval mode, and ours likewise, and prints how far the two
+evaluations are apart: the reference's differ, because its ``Ensemble`` runs a copy of the first head made at
+construction, which ``train()``/``eval()`` never reach, so its dropout is on in every Q evaluation (TD targets,
+target heads, planning); ours drop only in the online heads during training.
 """
 
 from __future__ import annotations
@@ -113,6 +119,39 @@ def pi_states(model_path: Path, evaluations: int, task: str = "quadruped-walk", 
         print(f"{label}: " + ", ".join(f"{value:.1f}" for value in means) + f"; mean {np.mean(means):.1f}")
 
 
+def q_dropout(reference_path: Path, seed: int = 0) -> dict[str, float]:
+    import torch as th
+
+    from sb3_tdmpc_pc2.benchmarks.reference_agent import ReferenceAgent
+    from sb3_tdmpc_pc2.world_model import ModelSize, WorldModel
+
+    settings = dict(latent_dim=32, mlp_dim=64, enc_dim=64, num_enc_layers=2, num_q=2, batch_size=64, horizon=3)
+    settings.update(iterations=3, num_samples=64, num_elites=8, num_pi_trajs=4)
+    reference = ReferenceAgent(reference_path, 24, 4, settings, seed=seed).agent.model
+    ours = WorldModel(24, 4, ModelSize(latent_dim=32, mlp_dim=64, enc_dim=64, num_enc_layers=2, num_q=2))
+    generator = th.Generator().manual_seed(seed)
+    z, action = th.randn(256, 32, generator=generator).softmax(-1), th.rand(256, 4, generator=generator) * 2 - 1
+    gaps = {}
+    with th.no_grad():
+        # random weights (both start with zero output layers), so that dropout shows in the output
+        parameters = [*reference._Qs.params, *reference._target_Qs.params]
+        parameters += [*ours.q_ensemble.parameters(), *ours.target_q_ensemble.parameters()]
+        for parameter in parameters:
+            parameter.normal_(0.0, 0.3, generator=generator)
+        reference.eval()
+        ours.eval()
+        za = th.cat([z, action], dim=-1)
+        for name, evaluate in (
+            ("reference online Q", lambda: reference._Qs(za)),
+            ("reference target Q", lambda: reference._target_Qs(za)),
+            ("our online Q", lambda: ours.q_logits(z, action)),
+            ("our target Q", lambda: ours.q_logits(z, action, target=True)),
+        ):
+            gaps[name] = float((evaluate() - evaluate()).abs().max())
+            print(f"{name}, eval mode: two evaluations of the same inputs {gaps[name]:.3g} apart")
+    return gaps
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m tools.loop_checks", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -128,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     states.add_argument("--model", type=Path, required=True)
     states.add_argument("--evaluations", type=int, default=6)
     states.add_argument("--task", default="quadruped-walk")
+    dropout = commands.add_parser("q-dropout", help="whether the reference's and our Q heads drop in eval mode")
+    dropout.add_argument("--reference-path", type=Path, required=True)
     args = parser.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -135,6 +176,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     torch.set_num_threads(1)
     if args.command == "env":
         env_check(args.reference_path, args.task, args.seed)
+    elif args.command == "q-dropout":
+        q_dropout(args.reference_path)
     elif args.command == "pi-states":
         pi_states(args.model, args.evaluations, args.task)
     else:

@@ -34,7 +34,13 @@ from typing import Any
 
 import numpy as np
 
-from sb3_tdmpc_pc2.experiments.evaluations import load_reference, load_runs, positive_int, read_evaluations
+from sb3_tdmpc_pc2.experiments.evaluations import (
+    PROTOCOL_COLUMN,
+    load_reference,
+    load_runs,
+    positive_int,
+    read_evaluations,
+)
 from sb3_tdmpc_pc2.experiments.statistics import bootstrap
 
 
@@ -69,15 +75,22 @@ class TaskScores:
         return self.value_bias_iqm.get(algo)
 
 
-def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int) -> TaskScores | None:
-    """The task's scores when every run of every algorithm was evaluated at ``step``; otherwise ``None``."""
+def load_task(
+    runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int, protocol: str | None = None
+) -> TaskScores | None:
+    """The task's scores when every run of every algorithm was evaluated at ``step``; otherwise ``None``.
+
+    :param protocol: of a published ``evaluations.csv`` that holds runs of both protocols, the ones to read
+    """
     out = runs_dir / task
     folders = [out / "runs" / algo / f"seed_{seed}" for algo in algos for seed in range(seeds)]
     if all((run / "run.json").exists() and (run / "evaluations.csv").exists() for run in folders):
         runs = load_runs(out, algos, range(seeds))
+        if protocol is not None and any(set(runs[algo][PROTOCOL_COLUMN]) != {protocol} for algo in algos):
+            return None
     elif (out / "evaluations.csv").exists():
         try:
-            runs = read_evaluations(out / "evaluations.csv", algos, range(seeds))
+            runs = read_evaluations(out / "evaluations.csv", algos, range(seeds), protocol)
         except ValueError:
             return None
     else:
@@ -93,13 +106,28 @@ def load_task(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step:
     )
 
 
-def missing_reason(runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int) -> str:
+def missing_reason(
+    runs_dir: Path, task: str, algos: Sequence[str], seeds: int, step: int, protocol: str | None = None
+) -> str:
     """Why :func:`load_task` found no scores of ``task``, naming the folder it looked in (``RUNS_DIR/TASK``)."""
     out = runs_dir / task
     if not out.is_dir():
         return f"{task}: no folder {out}"
     if not (out / "runs").is_dir() and not (out / "evaluations.csv").exists():
         return f"{task}: {out} holds neither runs/ALGO/seed_N/ nor evaluations.csv"
+    folders = [out / "runs" / algo / f"seed_{seed}" for algo in algos for seed in range(seeds)]
+    if protocol is not None and all((run / "run.json").exists() for run in folders):
+        runs = load_runs(out, algos, range(seeds))
+        found = sorted({str(name) for algo in algos for name in runs[algo][PROTOCOL_COLUMN]})
+        if found != [protocol]:
+            return (
+                f"{task}: the runs in {out / 'runs'} were evaluated under protocol {', '.join(found)}, not {protocol}"
+            )
+    if not (out / "runs").is_dir():
+        try:
+            read_evaluations(out / "evaluations.csv", algos, range(seeds), protocol)
+        except ValueError as error:
+            return f"{task}: {error}"
     return f"{task}: in {out}, not every run of {', '.join(algos)} (seeds 0-{seeds - 1}) is evaluated at step {step}"
 
 
@@ -478,6 +506,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="overwrite outputs in --out that git tracks (e.g. results/dmc/) when the report differs from them",
     )
     parser.add_argument("--no-action-dims", action="store_true", help="do not build the envs for their action dim")
+    parser.add_argument(
+        "--protocol",
+        choices=("fixed", "paper"),
+        default=None,
+        help="of a published evaluations.csv holding runs of both planner evaluation protocols, the ones to read",
+    )
     parser.add_argument("--out", type=Path, required=True, help="where results.md and aggregate.png go")
     return parser.parse_args(argv)
 
@@ -486,14 +520,18 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
     if len(set(args.algos)) != len(args.algos):
         raise ValueError(f"--algos has duplicates: {args.algos}.")
-    loaded = {task: load_task(args.runs_dir, task, args.algos, args.seeds, args.step) for task in args.tasks}
+    loaded = {
+        task: load_task(args.runs_dir, task, args.algos, args.seeds, args.step, args.protocol) for task in args.tasks
+    }
     if args.scores is not None:
         absent = [task for task, scores in loaded.items() if scores is None]
         for scores in load_scores(args.scores, absent, args.algos, args.step, args.scale):
             loaded[scores.name] = scores
     tasks = [scores for scores in loaded.values() if scores is not None]
     missing = [task for task, scores in loaded.items() if scores is None]
-    reasons = [missing_reason(args.runs_dir, task, args.algos, args.seeds, args.step) for task in missing]
+    reasons = [
+        missing_reason(args.runs_dir, task, args.algos, args.seeds, args.step, args.protocol) for task in missing
+    ]
     hint = (
         f"aggregate reads each task's runs from RUNS_DIR/TASK (--runs-dir {args.runs_dir}); compare writes them to "
         "its --out (default compare/TASK): pass --runs-dir the folder that holds one TASK folder per task, or run "

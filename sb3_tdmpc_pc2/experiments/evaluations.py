@@ -91,22 +91,41 @@ def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> 
     write_atomically(path, lambda file: file.write(text.encode()))
 
 
-def read_evaluations(path: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
+def read_evaluations(
+    path: Path, algos: Sequence[str], seeds: Sequence[int], protocol: str | None = None
+) -> dict[str, dict[str, np.ndarray]]:
     """:func:`load_runs`'s arrays from a published ``evaluations.csv`` (:func:`write_evaluations`).
 
-    :raises ValueError: when an algorithm or seed is not in the table, or for no seeds
+    A table may hold an algorithm's runs under both evaluation protocols (``results/cartpole-swingup/``):
+    ``protocol`` then selects the runs to read.
+
+    :param protocol: read only the rows of this protocol (rows of a table without the column are ``"fixed"``)
+    :raises ValueError: when an algorithm or seed is not in the table, when an algorithm's rows are of more than
+        one protocol and ``protocol`` is not given, or for no seeds
     """
     import pandas as pd
 
     _check_seeds(seeds)
     table = pd.read_csv(path)
+    if PROTOCOL_COLUMN not in table:
+        table[PROTOCOL_COLUMN] = PROTOCOL_BEFORE
+    table[PROTOCOL_COLUMN] = table[PROTOCOL_COLUMN].fillna(PROTOCOL_BEFORE).astype(str)
+    if protocol is not None:
+        table = table[table[PROTOCOL_COLUMN] == protocol]
     results = {}
     for algo in algos:
+        protocols = sorted(set(table[table["algo"] == algo][PROTOCOL_COLUMN]))
+        if len(protocols) > 1:
+            raise ValueError(
+                f"{path} holds {algo}'s evaluations under more than one protocol ({', '.join(protocols)}): "
+                "choose one (--protocol)."
+            )
         runs = [table[(table["algo"] == algo) & (table["seed"] == seed)] for seed in seeds]
         absent = [seed for seed, run in zip(seeds, runs, strict=True) if run.empty]
         if absent:
+            under = f" under protocol {protocol}" if protocol is not None else ""
             raise ValueError(
-                f"{path} has no evaluations of {algo} seed(s) {absent}; it holds {sorted(set(table['algo']))}."
+                f"{path} has no evaluations of {algo} seed(s) {absent}{under}; it holds {sorted(set(table['algo']))}."
             )
         steps = sorted(set.intersection(*(set(run["timesteps"]) for run in runs)))
         runs = [run.drop_duplicates("timesteps", keep="last").set_index("timesteps").loc[steps] for run in runs]

@@ -3,10 +3,11 @@
 ``python -m sb3_tdmpc_pc2.experiments.fidelity --env quadruped-walk --evaluations RUN/evaluations.csv ...
 --out results/quadruped-walk/reference_loop --steps 25000 50000`` reads ``compare``'s and
 :mod:`~sb3_tdmpc_pc2.experiments.reference_loop`'s ``evaluations.csv`` files (any number; rows are told apart by
-their ``algo`` and ``seed`` columns), pairs each of our algorithms with the reference's run of it (``tdmpcpc2``
-with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``), and writes into ``--out``:
+their ``algo``, ``protocol`` and ``seed`` columns), pairs each of our algorithms with the reference's run of it
+(``tdmpcpc2`` with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``), and writes into ``--out``:
 
-* ``evaluations.csv``: every row of every input, one table (what the results rest on);
+* ``evaluations.csv``: every row of every input, one table (what the results rest on); where our arms are there
+  under both evaluation protocols, ``--protocol`` says which of them the figure and the page compare;
 * ``learning_curves.png``: a panel per algorithm, our loop's and the reference's mean return over seeds with
   the seeds' range, and each seed thin;
 * ``results.md``: at each ``--steps``, per arm, the seeds that reached it, their returns, the mean and the IQM
@@ -39,7 +40,8 @@ MIN_SEEDS = 3
 
 
 def load_tables(paths: Sequence[Path]) -> Any:
-    """Every row of the ``evaluations.csv`` files, one table, a row per (algo, seed, timesteps).
+    """Every row of the ``evaluations.csv`` files, one table, a row per (algo, protocol, seed, timesteps): our arms
+    may be there under both evaluation protocols (:func:`our_protocol` chooses one).
 
     :raises ValueError: for a file without the columns of ``compare``'s table, or a row given twice
     """
@@ -55,14 +57,40 @@ def load_tables(paths: Sequence[Path]) -> Any:
             frame["protocol"] = ["paper" if str(algo).startswith("reference_") else "fixed" for algo in frame["algo"]]
         frames.append(frame)
     table = pd.concat(frames, ignore_index=True)
-    twice = table.duplicated(["algo", "seed", "timesteps"])
+    table["protocol"] = table["protocol"].astype(str)
+    twice = table.duplicated(["algo", "protocol", "seed", "timesteps"])
     if twice.any():
         first = table[twice].iloc[0]
         raise ValueError(
-            f"{first['algo']} seed {first['seed']} step {first['timesteps']} is in more than one input; "
-            "give each run's evaluations once."
+            f"{first['algo']} seed {first['seed']} step {first['timesteps']} ({first['protocol']} protocol) is in "
+            "more than one input; give each run's evaluations once."
         )
-    return table.sort_values(["algo", "seed", "timesteps"]).reset_index(drop=True)
+    return table.sort_values(["algo", "protocol", "seed", "timesteps"]).reset_index(drop=True)
+
+
+def our_protocol(table: Any, protocol: str | None) -> Any:
+    """The rows to compare: the reference's arms, and ours evaluated under ``protocol`` (all of ours when ``None``).
+
+    :raises ValueError: when one of our arms has rows of both protocols and ``protocol`` is not given, or has none
+        of ``protocol``
+    """
+    ours = ~table["algo"].astype(str).str.startswith("reference_")
+    if protocol is not None:
+        kept = table[~ours | (table["protocol"] == protocol)]
+        absent = sorted(
+            set(table[ours]["algo"]) - set(kept[~kept["algo"].astype(str).str.startswith("reference_")]["algo"])
+        )
+        if absent:
+            raise ValueError(f"no evaluations of {', '.join(absent)} under protocol {protocol}.")
+        return kept.reset_index(drop=True)
+    for algo, rows in table[ours].groupby("algo"):
+        protocols = sorted(set(rows["protocol"]))
+        if len(protocols) > 1:
+            raise ValueError(
+                f"{algo} has evaluations under more than one protocol ({', '.join(protocols)}): "
+                "choose one (--protocol)."
+            )
+    return table
 
 
 def at_step(table: Any, algo: str, step: int) -> Any:
@@ -222,16 +250,25 @@ def plot(path: Path, env: str, table: Any) -> None:
 
 
 def publish(
-    env: str, paths: Sequence[Path], out: Path, steps: Sequence[int], reps: int = 2000, notes: Path | None = None
+    env: str,
+    paths: Sequence[Path],
+    out: Path,
+    steps: Sequence[int],
+    reps: int = 2000,
+    notes: Path | None = None,
+    protocol: str | None = None,
 ) -> str:
-    """Write ``evaluations.csv``, ``learning_curves.png`` and ``results.md`` into ``out``; return the page.
+    """Write ``evaluations.csv`` (every row of every input), ``learning_curves.png`` and ``results.md`` (the rows of
+    :func:`our_protocol`) into ``out``; return the page.
 
     :param notes: a Markdown file appended to the page (how the runs were made)
+    :param protocol: compare our arms' runs of this evaluation protocol (needed where both are in the inputs)
     """
     appendix = notes.read_text() if notes is not None else None
-    table = load_tables(paths)
+    every_row = load_tables(paths)
+    table = our_protocol(every_row, protocol)
     out.mkdir(parents=True, exist_ok=True)
-    text = table.to_csv(index=False, float_format="%.8g")
+    text = every_row.to_csv(index=False, float_format="%.8g")
     write_atomically(out / "evaluations.csv", lambda file: file.write(text.encode()))
     plot(out / "learning_curves.png", env, table)
     page = markdown(env, table, steps, reps)
@@ -257,12 +294,18 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         type=Path,
         help="a Markdown file appended to results.md: how the runs were made (kept on republishing)",
     )
+    parser.add_argument(
+        "--protocol",
+        choices=("fixed", "paper"),
+        default=None,
+        help="compare our arms' runs of this planner evaluation protocol (needed where the inputs hold both)",
+    )
     return parser.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
-    page = publish(args.env, args.evaluations, args.out, args.steps, args.bootstrap_reps, args.notes)
+    page = publish(args.env, args.evaluations, args.out, args.steps, args.bootstrap_reps, args.notes, args.protocol)
     print(page)
     return page
 
