@@ -131,7 +131,7 @@ def test_the_summary_says_where_the_two_codes_part(tmp_path):
     table.to_csv(tmp_path / "run.csv", index=False)
     summary = update_lockstep.tracking_summary(tmp_path / "run.csv")
     rows = {line.split(" | ")[0].strip("| "): line for line in summary.splitlines() if line.startswith("| ")}
-    assert "| 700 updates |" in rows["q_mean"] and "| 0.5 |" in rows["q_mean"]
+    assert "| 700 updates | 4 of 10 |" in rows["q_mean"] and "| 0.5 |" in rows["q_mean"]
     assert "not parted" in rows["q_scale"] and "not parted" in rows["parameters (max abs)"]
     table.assign(band_q_mean=np.nan).to_csv(tmp_path / "no_band.csv", index=False)
     with pytest.raises(ValueError, match="--band"):

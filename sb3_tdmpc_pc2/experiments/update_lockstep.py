@@ -493,8 +493,9 @@ def tracking_summary(path: Path) -> str:
     """How long the reference and ours track in a ``--band`` run's CSV, as a Markdown table.
 
     Per quantity (and the parameters): the band's level (the median over rows, after the first, of the difference
-    between ours on the two batch streams), the largest reference-ours difference, and the first row at which that
-    difference exceeds :data:`TRACKING_FRACTION` of the band's level (where the two codes part), if any.
+    between ours on the two batch streams), the largest reference-ours difference, the first row at which that
+    difference exceeds :data:`TRACKING_FRACTION` of the band's level (where the two codes part), if any, and how
+    many rows it exceeds it at.
 
     :raises ValueError: for a CSV without the band's columns (a run without ``--band``)
     """
@@ -507,15 +508,15 @@ def tracking_summary(path: Path) -> str:
     lines = [
         f"`{path.name}`, {int(table['updates'].iloc[-1])} updates:",
         "",
-        "| quantity | band level | largest reference - ours | parted at | last: reference, ours, band |",
-        "|---|---|---|---|---|",
+        "| quantity | band level | largest reference - ours | parted at | rows apart | last: reference, ours, band |",
+        "|---|---|---|---|---|---|",
     ]
 
     def line(name: str, pair: Any, band: Any, last: str) -> str:
         level = float(band.iloc[1:].median())
         parted = table["updates"][pair > TRACKING_FRACTION * level]
         where = f"{int(parted.iloc[0])} updates" if len(parted) else "not parted"
-        return f"| {name} | {level:.3g} | {float(pair.max()):.3g} | {where} | {last} |"
+        return f"| {name} | {level:.3g} | {float(pair.max()):.3g} | {where} | {len(parted)} of {len(table)} | {last} |"
 
     for quantity, reference, ours, band in pairs:
         last = table.iloc[-1]
