@@ -23,7 +23,8 @@ own draws (and the reference's dropout) as they are.
 Every ``--every`` updates it writes a row: for each agent the running Q scale ``S_q``, the mean and spread of
 Q(h(s), π(h(s))) over a fixed set of 256 probe states, the mean log-likelihood of π's sample there and π's mean
 standard deviation (the probes use fixed noise and no dropout), and the largest parameter difference between the
-reference and ours (and between ours on the two streams).
+reference and ours (and between ours on the two streams). ``--summarize FILE.csv ...`` reads such files back and
+prints, per quantity, the band's level, the largest gap and where the gap first exceeds a tenth of the band.
 
 Equal single updates on identical inputs are tested against recorded values (``tests/test_equivalence.py``);
 this measures whether the two codes also *learn* alike from the same data over many updates.
