@@ -374,7 +374,8 @@ def test_aggregate_without_reference_has_no_published_column_and_counts_one_task
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs" / "cartpole-swingup").mkdir(parents=True)
     shutil.copy(REPO / "results" / "cartpole-swingup" / "evaluations.csv", tmp_path / "runs" / "cartpole-swingup")
-    text = _aggregate("--tasks", "cartpole-swingup", "--runs-dir", "runs", "--out", "agg")
+    # the published table holds the runs of both evaluation protocols (round 11): one is chosen
+    text = _aggregate("--tasks", "cartpole-swingup", "--runs-dir", "runs", "--out", "agg", "--protocol", "fixed")
     assert text.startswith("# Aggregate over 1 task at 100000 steps")
     assert "published" not in text
     assert "| algo | IQM | mean |\n|---|---|---|\n" in text
