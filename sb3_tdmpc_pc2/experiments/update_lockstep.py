@@ -8,9 +8,9 @@ on the same windows: one batch per update, drawn once and given to both.
 
 By default (``--init shared --noise shared``) they also start from the same weights (ours, copied into the
 reference) and draw the same noise: π's Gaussian noise and the Q ensemble's dropout masks come from one
-:class:`SharedNoise` stream, keyed by the draw's size and its order within the update, so that the k-th draw of a
-given size is the same tensor in both codes. The two codes then differ only in how they compute, and the rows show
-how long float rounding takes to grow into a visible difference. ``--band`` adds a third agent: our code again,
+:class:`~sb3_tdmpc_pc2.experiments.shared_noise.SharedNoise` stream, keyed by the draw's size and its order
+within the update, so that the k-th draw of a given size is the same tensor in both codes. The two codes then
+differ only in how they compute, and the rows show how long float rounding takes to grow into a visible difference. ``--band`` adds a third agent: our code again,
 from the same weights and noise, on a second batch stream, so that "within noise" is a measured band (how far the
 same code moves when only the data differ).
 
@@ -38,17 +38,16 @@ import io
 import os
 import pickle
 import sys
-import zlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
-from torch import nn
 
 from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.experiments.shared_noise import SharedNoise, drawing_from, share_our_noise, share_reference_noise
 
 #: the quantities read off each agent at a row
 QUANTITIES = ("q_scale", "q_mean", "q_std", "pi_log_prob", "pi_std")
@@ -60,50 +59,6 @@ COLUMNS = (
     "our_band_param_diff",
 )
 Q_DROPOUT_MODES = ("train", "always")
-
-
-class SharedNoise:
-    """One stream of π noise and dropout masks for several agents that make the same draws in the same order.
-
-    ``begin(update)`` starts an update's draws; the k-th draw of a given size within it is the same tensor for
-    every agent (a generator seeded by ``(seed, update, kind, size, k)``). ``probe()`` makes draws fixed across
-    updates and turns dropout off, for reading the agents off at the same probe states.
-    """
-
-    def __init__(self, seed: int = 0, dropout: float = 0.01) -> None:
-        self.seed, self.dropout = seed, dropout
-        self.update = 0
-        self.counts: dict[tuple[str, int], int] = {}
-        self.probing = False
-
-    def begin(self, update: int) -> None:
-        self.update, self.counts = update, {}
-
-    @contextmanager
-    def probe(self) -> Iterator[None]:
-        saved = self.update, self.counts, self.probing
-        self.update, self.counts, self.probing = -1, {}, True
-        try:
-            yield
-        finally:
-            self.update, self.counts, self.probing = saved
-
-    def _generator(self, kind: str, numel: int) -> th.Generator:
-        k = self.counts.get((kind, numel), 0)
-        self.counts[(kind, numel)] = k + 1
-        key = f"{self.seed}/{self.update}/{kind}/{numel}/{k}".encode()
-        return th.Generator().manual_seed(zlib.crc32(key) * 1_000_003 + self.update)
-
-    def randn_like(self, x: th.Tensor, **_: Any) -> th.Tensor:
-        noise = th.randn(x.shape, generator=self._generator("randn", x.numel()), dtype=x.dtype)
-        return noise.to(x.device)
-
-    def keep_multiplier(self, numel: int, dtype: th.dtype) -> th.Tensor:
-        """``(numel,)`` of ``1 / (1 - p)``, each entry 0 with probability ``p``; ones while probing."""
-        if self.probing:
-            return th.ones(numel, dtype=dtype)
-        uniform = th.rand(numel, generator=self._generator("dropout", numel), dtype=th.float64)
-        return (uniform >= self.dropout).to(dtype) / (1.0 - self.dropout)
 
 
 class _SameBatches:
@@ -211,90 +166,6 @@ def max_difference(first: Sequence[th.Tensor], second: Sequence[th.Tensor]) -> f
     return max(float((a.detach() - b.detach()).abs().max()) for a, b in zip(first, second, strict=True))
 
 
-class _DropoutFromNoise(nn.Module):
-    """Stands in for the reference Q ensemble's ``nn.Dropout``: one head's slice of a mask for all heads."""
-
-    def __init__(self, noise: SharedNoise, mode: str) -> None:
-        super().__init__()
-        self.noise, self.mode = noise, mode
-        self.head, self.heads, self.online_training = 0, 1, True
-        self.mask: th.Tensor | None = None
-
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        if self.mode == "train" and not self.online_training:
-            return x
-        if self.head == 0:
-            self.mask = self.noise.keep_multiplier(self.heads * x.numel(), x.dtype)
-        assert self.mask is not None
-        return x * self.mask.view(self.heads, *x.shape)[self.head]
-
-
-def _share_reference_noise(agent: Any, noise: SharedNoise, mode: str) -> None:
-    """Make the reference agent draw π's noise and Q's dropout masks from ``noise``.
-
-    Its Q ensembles (a vmap over a copy of the first head) are evaluated head by head instead, the same
-    arithmetic, so that each head takes its slice of one mask drawn for all heads in our layout.
-    """
-    model = agent.model
-    function = model._Qs.vmap.__wrapped__  # combine_state_for_ensemble's functional copy of the first head
-    dropout = _DropoutFromNoise(noise, mode)
-    replaced = 0
-    for module in function.stateless_model.modules():
-        if isinstance(getattr(module, "dropout", None), nn.Dropout):
-            module.dropout = dropout
-            replaced += 1
-    if replaced != 1:
-        raise ValueError(f"expected one dropout in the reference's Q head, found {replaced}")
-
-    def looped(ensemble: Any, online: bool) -> Callable[..., th.Tensor]:
-        def forward(*args: Any) -> th.Tensor:
-            heads = len(ensemble.params[0])
-            dropout.heads, outputs = heads, []
-            dropout.online_training = online and ensemble.training
-            for head in range(heads):
-                dropout.head = head
-                outputs.append(function([p[head] for p in ensemble.params], (), *args))
-            return th.stack(outputs)
-
-        return forward
-
-    model._Qs.forward = looped(model._Qs, online=True)
-    model._target_Qs.forward = looped(model._target_Qs, online=False)
-
-
-def _share_our_noise(model: Any, noise: SharedNoise, mode: str) -> Callable[[], None]:
-    """Make our model draw π's noise and dropout masks from ``noise``; returns the mode setter to call after each
-    ``set_training_mode`` (``always``: every Q ensemble drops, as the reference's)."""
-    world_model = model.policy.world_model
-    world_model.random_q_heads = lambda n=2: th.arange(n)  # both heads of num_q = 2, in the reference's order
-
-    def set_modes() -> None:
-        if mode == "always" and not noise.probing:
-            world_model.q_ensemble.train(True)
-            world_model.target_q_ensemble.train(True)
-
-    return set_modes
-
-
-@contextmanager
-def _drawing_from(noise: SharedNoise) -> Iterator[None]:
-    """Route ``th.randn_like`` (π's noise in both codes) and our ``layers.dropout`` through ``noise``."""
-    from sb3_tdmpc_pc2 import layers
-
-    saved_randn_like, saved_dropout = th.randn_like, layers.dropout
-
-    def dropout(x: th.Tensor, p: float, training: bool = True) -> th.Tensor:
-        if not training or p == 0.0:
-            return x
-        return x * noise.keep_multiplier(x.numel(), x.dtype).view(x.shape)
-
-    th.randn_like, layers.dropout = noise.randn_like, dropout  # type: ignore[assignment]
-    try:
-        yield
-    finally:
-        th.randn_like, layers.dropout = saved_randn_like, saved_dropout
-
-
 def run(
     reference_path: Path,
     buffer_path: Path,
@@ -390,15 +261,15 @@ def run(
     shared = SharedNoise(seed)
     set_modes = {"our": lambda: None, "band": lambda: None}
     if noise == "shared":
-        _share_reference_noise(agent, shared, q_dropout)
-        set_modes["our"] = _share_our_noise(ours, shared, q_dropout)
+        share_reference_noise(agent, shared, q_dropout)
+        set_modes["our"] = share_our_noise(ours, shared, q_dropout)
     other = None
     if band:
         other = our_model()
         other.policy.world_model.load_state_dict(ours.policy.world_model.state_dict())
         other.replay_buffer = _SameBatches(buffer, batch_size, seed + 1)
         if noise == "shared":
-            set_modes["band"] = _share_our_noise(other, shared, q_dropout)
+            set_modes["band"] = share_our_noise(other, shared, q_dropout)
     reference_sampler = _ReferenceSampler(batches)
     state = np.random.get_state()
     np.random.seed(seed + 10_000)
@@ -439,7 +310,7 @@ def run(
         model.policy.set_training_mode(False)
 
     rows: list[dict[str, float]] = []
-    with _drawing_from(shared) if noise == "shared" else _no_change():
+    with drawing_from(shared) if noise == "shared" else _no_change():
         for done in range(1, updates + 1):
             batches.next()
             shared.begin(done)
