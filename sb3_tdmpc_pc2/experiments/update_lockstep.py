@@ -8,11 +8,11 @@ on the same windows: one batch per update, drawn once and given to both.
 
 By default (``--init shared --noise shared``) they also start from the same weights (ours, copied into the
 reference) and draw the same noise: π's Gaussian noise and the Q ensemble's dropout masks come from one
-:class:`~sb3_tdmpc_pc2.experiments.shared_noise.SharedNoise` stream, keyed by the draw's size and its order
-within the update, so that the k-th draw of a given size is the same tensor in both codes. The two codes then
-differ only in how they compute, and the rows show how long float rounding takes to grow into a visible difference. ``--band`` adds a third agent: our code again,
-from the same weights and noise, on a second batch stream, so that "within noise" is a measured band (how far the
-same code moves when only the data differ).
+:class:`~sb3_tdmpc_pc2.experiments.shared_noise.SharedNoise` stream, keyed by the draw's size and its order within
+the update, so that the k-th draw of a given size is the same tensor in both codes. The two codes then differ only
+in how they compute, and the rows show how long float rounding takes to grow into a visible difference. ``--band``
+adds a third agent: our code again, from the same weights and noise, on a second batch stream, so that "within
+noise" is a measured band (how far the same code moves when only the data differ).
 
 The reference's Q dropout is always on: its ``Ensemble`` runs a copy of the first head made at construction, whose
 training flag no later ``train()``/``eval()`` reaches, so every Q evaluation (TD targets, target heads, planning)
