@@ -7,7 +7,8 @@
 * an Optuna sampler for both in ``HYPERPARAMS_SAMPLER`` (``train --optimize``; ``--storage
   sqlite:///study.db --study-name NAME`` lets several machines share one study); each trial stores the rest
   of the configuration it ran with (the config's fixed keys and the derived ``num_elites``, ``num_pi_trajs``)
-  as user attributes, which the "Best trial" report lists beside its params;
+  as user attributes, which the "Best trial" report lists beside its params; ``train --trial-id N`` trains
+  with trial N's parameters, trial 0 included (rl-zoo3 alone skips trial 0);
 * ``--num-threads N`` on every subcommand (rl-zoo3's ``record_video`` lacks it) is the user's choice of torch
   threads, which ``learn`` and ``predict`` keep; without it they follow the model's ``num_threads`` (``"auto"``: one
   thread for a small model, e.g. ``zoo_configs/cpu_small``'s);
@@ -168,6 +169,33 @@ def _records_configuration(objective: Objective) -> Objective:
     return wrapper
 
 
+def _applies_trial_zero(
+    read_hyperparameters: Callable[[ExperimentManager], tuple[dict[str, Any], dict[str, Any]]],
+) -> Callable[[ExperimentManager], tuple[dict[str, Any], dict[str, Any]]]:
+    """Wrap rl-zoo3's ``ExperimentManager.read_hyperparameters`` so that ``--trial-id 0`` applies that trial's
+    parameters, as every other trial id does: rl-zoo3 tests the id for truth, so trial 0, often the best of a small
+    study, trained with the config's values. The trial's parameters come after the config's and before
+    ``--hyperparams``, in rl-zoo3's order."""
+    if getattr(read_hyperparameters, "applies_trial_zero", False):
+        return read_hyperparameters
+
+    @functools.wraps(read_hyperparameters)
+    def wrapper(manager: ExperimentManager) -> tuple[dict[str, Any], dict[str, Any]]:
+        if not (manager.storage and manager.study_name and manager.trial_id == 0):
+            return read_hyperparameters(manager)
+        print(f"Loading trial 0 of the Optuna study {manager.study_name}...")
+        given = manager.custom_hyperparams
+        trial = manager.load_trial(manager.storage, manager.study_name, 0)
+        manager.custom_hyperparams = {**trial, **(given or {})}
+        try:
+            return read_hyperparameters(manager)
+        finally:
+            manager.custom_hyperparams = given
+
+    wrapper.applies_trial_zero = True  # type: ignore[attr-defined]  # a marker on the function object
+    return wrapper
+
+
 def register() -> None:
     """Register our algorithms and their Optuna sampler into rl-zoo3 (idempotent)."""
     from rl_zoo3.exp_manager import ExperimentManager
@@ -183,6 +211,9 @@ def register() -> None:
     # assignment and a plain callable in a method's place)
     ExperimentManager.objective = _records_configuration(  # type: ignore[method-assign, assignment]
         ExperimentManager.objective
+    )
+    ExperimentManager.read_hyperparameters = _applies_trial_zero(  # type: ignore[method-assign, assignment]
+        ExperimentManager.read_hyperparameters
     )
 
 
