@@ -190,13 +190,24 @@ class EnsembleMLP(nn.Module):
     """``num_members`` MLPs of identical shape (NormedLinear blocks, plain Linear output) held as stacked
     parameters and evaluated with batched matrix multiplies: no Python loop over members.
 
+    ``dropout`` applies to the first layer's units while the module is in training mode, or at every call
+    with ``dropout_always=True`` (the reference's Q heads, see ``TDMPCPolicy``'s ``q_dropout``).
+
     All members read the same input, so the first layer is a single matmul against the members'
     concatenated weights (stored as ``(in, members, out)`` so that concatenating is a free view); later
     layers, stored ``(members, in, out)``, are one ``baddbmm`` each. ``forward(x, members=idx)``
     evaluates only the selected members (an index tensor, so no host synchronisation).
     """
 
-    def __init__(self, num_members: int, in_dim: int, hidden_dims: list[int], out_dim: int, dropout: float = 0.0):
+    def __init__(
+        self,
+        num_members: int,
+        in_dim: int,
+        hidden_dims: list[int],
+        out_dim: int,
+        dropout: float = 0.0,
+        dropout_always: bool = False,
+    ):
         super().__init__()
         self.num_members = num_members
         dims = [in_dim, *hidden_dims, out_dim]
@@ -211,6 +222,7 @@ class EnsembleMLP(nn.Module):
         self.ln_weights = nn.ParameterList([nn.Parameter(th.ones(num_members, 1, d)) for d in hidden_dims])
         self.ln_biases = nn.ParameterList([nn.Parameter(th.zeros(num_members, 1, d)) for d in hidden_dims])
         self.dropout = dropout
+        self.dropout_always = dropout_always
         for i, weight in enumerate(self.weights):  # nn.Linear-like init; init_weights() applies TD-MPC2's
             bound = 1.0 / math.sqrt(dims[i])
             nn.init.uniform_(weight, -bound, bound)
@@ -247,7 +259,7 @@ class EnsembleMLP(nn.Module):
         n = w0.shape[1]
         # (N, in) @ (in, n * out) -> (n, N, out)
         h = (x @ w0.reshape(x.shape[-1], -1)).reshape(x.shape[0], n, -1).transpose(0, 1) + b0
-        if self.dropout > 0 and self.training:
+        if self.dropout > 0 and (self.training or self.dropout_always):
             h = dropout(h, self.dropout)
         h = normalize(h, 0)
         for i in range(1, len(self.weights)):
@@ -257,7 +269,8 @@ class EnsembleMLP(nn.Module):
         return h.reshape(n, *lead, h.shape[-1])
 
     def extra_repr(self) -> str:
-        return f"num_members={self.num_members}, dims={self.dims}, dropout={self.dropout}"
+        always = ", dropout_always=True" if self.dropout_always else ""
+        return f"num_members={self.num_members}, dims={self.dims}, dropout={self.dropout}{always}"
 
 
 __all__ = [

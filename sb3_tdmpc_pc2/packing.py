@@ -71,7 +71,7 @@ def pack_incompatibilities(models: Sequence[Any]) -> list[str]:
     for name, get in (
         ("observation space", lambda m: m.observation_space.shape),
         ("action space", lambda m: m.action_space.shape),
-        ("policy sizes", lambda m: (m.policy.size, m.policy.num_bins, m.policy.dropout)),
+        ("policy sizes", lambda m: (m.policy.size, m.policy.num_bins, m.policy.dropout, m.policy.q_dropout)),
         ("device", lambda m: str(m.device)),
         (
             "optimiser settings",

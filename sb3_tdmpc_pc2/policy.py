@@ -121,6 +121,10 @@ class TDMPCPolicy(BasePolicy):
     :param simnorm_dim: SimNorm group size
     :param num_bins, vmin, vmax: two-hot discretisation of rewards and values (symlog space)
     :param dropout: dropout of the Q heads' first layer
+    :param q_dropout: when the Q heads drop units: ``"train"`` (default) only in the online heads while
+        updating, as ``nn.Dropout`` in training mode; ``"always"`` at every call of the online and target
+        heads (TD targets, the planner, value estimates), as the reference code and TD-MPC2's published
+        runs (docs/algorithms/tdmpcpc2.md says which to choose)
     :param enc_lr_scale: encoder learning rate relative to the rest of the world model
     :param planner: MPPI settings
     :param use_planner: act with the planner (``True``) or with the nominal policy pi
@@ -161,6 +165,7 @@ class TDMPCPolicy(BasePolicy):
         vmin: float = -10.0,
         vmax: float = 10.0,
         dropout: float = 0.01,
+        q_dropout: str = "train",
         enc_lr_scale: float = 0.3,
         planner: PlannerConfig | None = None,
         use_planner: bool = True,
@@ -181,7 +186,7 @@ class TDMPCPolicy(BasePolicy):
         )
         self.model_size = model_size
         self.simnorm_dim, self.num_bins, self.vmin, self.vmax = simnorm_dim, num_bins, vmin, vmax
-        self.dropout, self.enc_lr_scale = dropout, enc_lr_scale
+        self.dropout, self.q_dropout, self.enc_lr_scale = dropout, q_dropout, enc_lr_scale
         self.planner = planner if planner is not None else PlannerConfig()
         self.use_planner = use_planner
         self.log_prob_convention = log_prob_convention
@@ -203,6 +208,7 @@ class TDMPCPolicy(BasePolicy):
             vmax=self.vmax,
             dropout=self.dropout,
             log_prob_convention=self.log_prob_convention,
+            q_dropout=self.q_dropout,
         )
         self.scale = RunningScale(self.scale_tau)
         self.log_prob_scale = RunningScale(self.scale_tau)  #: the BC objective's second scale (logged only)
@@ -230,6 +236,7 @@ class TDMPCPolicy(BasePolicy):
             vmin=self.vmin,
             vmax=self.vmax,
             dropout=self.dropout,
+            q_dropout=self.q_dropout,
             enc_lr_scale=self.enc_lr_scale,
             planner=self.planner,
             use_planner=self.use_planner,

@@ -15,6 +15,9 @@ from sb3_tdmpc_pc2.math import bin_centers, gaussian_log_prob, squashed_log_std,
 
 LOG_STD_MIN = -10.0
 LOG_STD_MAX = 2.0
+#: When the Q heads drop units: ``"train"`` only in the online heads' training mode (``nn.Dropout``'s rule),
+#: ``"always"`` at every call of the online and target heads (the reference's and TD-MPC2's published code).
+Q_DROPOUT_MODES = ("train", "always")
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,8 @@ class WorldModel(nn.Module):
     """Encoder ``h(s)``, dynamics ``d(z, a)``, reward ``R(z, a)``, policy ``pi(z)`` and Q ensemble.
 
     Latents are SimNorm-normalised. Reward and Q predict logits over ``num_bins`` two-hot bins in symlog
-    space. The target Q ensemble is a Polyak-averaged copy that is never in training mode.
+    space. The target Q ensemble is a Polyak-averaged copy that is never in training mode. ``q_dropout``
+    (one of :data:`Q_DROPOUT_MODES`) says when the Q heads' first layer drops units.
     """
 
     bins: th.Tensor  #: the two-hot bin centres (a non-persistent buffer)
@@ -91,19 +95,27 @@ class WorldModel(nn.Module):
         vmax: float = 10.0,
         dropout: float = 0.01,
         log_prob_convention: str = "reference",
+        q_dropout: str = "train",
     ) -> None:
         super().__init__()
+        if q_dropout not in Q_DROPOUT_MODES:
+            raise ValueError(
+                f"q_dropout must be 'train' (drop Q units only while updating, the default) or 'always' (at every "
+                f"Q evaluation, as the reference code), got {q_dropout!r}."
+            )
         if size.latent_dim % simnorm_dim != 0:
             raise ValueError(f"latent_dim ({size.latent_dim}) must be a multiple of simnorm_dim ({simnorm_dim}).")
         self.obs_dim, self.action_dim, self.size = obs_dim, action_dim, size
         self.num_bins, self.vmin, self.vmax = num_bins, vmin, vmax
-        self.log_prob_convention = log_prob_convention
+        self.log_prob_convention, self.q_dropout = log_prob_convention, q_dropout
         latent, hidden = size.latent_dim, [size.mlp_dim, size.mlp_dim]
         self.encoder = mlp(obs_dim, [size.enc_dim] * max(size.num_enc_layers - 1, 1), latent, simnorm_dim=simnorm_dim)
         self.dynamics = mlp(latent + action_dim, hidden, latent, simnorm_dim=simnorm_dim)
         self.reward = mlp(latent + action_dim, hidden, num_bins)
         self.pi = mlp(latent, hidden, 2 * action_dim)
-        self.q_ensemble = EnsembleMLP(size.num_q, latent + action_dim, hidden, num_bins, dropout=dropout)
+        self.q_ensemble = EnsembleMLP(
+            size.num_q, latent + action_dim, hidden, num_bins, dropout=dropout, dropout_always=q_dropout == "always"
+        )
         self.apply(init_weights)
         reward_out = cast(nn.Linear, self.reward[-1])  # mlp() ends in a plain Linear without simnorm_dim
         nn.init.zeros_(reward_out.weight)

@@ -97,6 +97,39 @@ def test_from_the_same_weights_and_noise_the_first_updates_agree(tmp_path, refer
     assert rows[-1]["our_band_param_diff"] > 100 * rows[-1]["reference_our_param_diff"]
 
 
+@pytest.mark.parametrize("actor_mode", ["sac", "residual"])
+def test_with_the_reference_s_always_on_dropout_our_q_dropout_always_updates_as_the_reference(
+    tmp_path, reference_checkout, actor_mode
+):
+    # The reference's TD targets, target heads and pi loss all drop Q units; ours do with q_dropout="always",
+    # given the same masks (the shared noise stream), and the two stay together.
+    buffer = _saved_buffer(tmp_path / "buffer.pkl", 5, 1)  # cartpole-swingup's shapes
+    rows = {
+        mode: update_lockstep.run(
+            reference_checkout,
+            buffer,
+            actor_mode,
+            5,
+            tmp_path / f"{mode}.csv",
+            env="cartpole-swingup",
+            every=1,
+            q_dropout=mode,
+        )
+        for mode in ("always", "train")
+    }
+    for row in rows["always"]:
+        assert row["reference_our_param_diff"] < 1e-5
+        for quantity in ("q_scale", "q_mean", "pi_log_prob", "pi_std"):
+            ours = row[f"our_{quantity}"]
+            assert abs(row[f"reference_{quantity}"] - ours) <= 1e-4 * (1 + abs(ours))
+    # and the mode matters: without the always-on dropout the same updates end elsewhere, ten times further from
+    # the reference's than ours with it (a no-op option would leave ours at the train run's values)
+    for quantity in ("q_mean", "q_std"):
+        codes_apart = abs(rows["always"][-1][f"reference_{quantity}"] - rows["always"][-1][f"our_{quantity}"])
+        modes_apart = abs(rows["always"][-1][f"our_{quantity}"] - rows["train"][-1][f"our_{quantity}"])
+        assert modes_apart > 10 * codes_apart
+
+
 def test_both_agents_update_on_the_same_windows(tmp_path, reference_checkout):
     buffer = _saved_buffer(tmp_path / "buffer.pkl", 5, 1)  # cartpole-swingup's shapes
     rows = update_lockstep.run(

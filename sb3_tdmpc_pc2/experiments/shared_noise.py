@@ -112,18 +112,10 @@ def share_reference_noise(agent: Any, noise: SharedNoise, mode: str) -> None:
     model._target_Qs.forward = looped(model._target_Qs, online=False)
 
 
-def share_our_noise(model: Any, noise: SharedNoise, mode: str) -> Callable[[], None]:
-    """Make our model draw π's noise and dropout masks from ``noise``; returns the mode setter to call after each
-    ``set_training_mode`` (``always``: every Q ensemble drops, as the reference's)."""
-    world_model = model.policy.world_model
-    world_model.random_q_heads = lambda n=2: th.arange(n)  # both heads of num_q = 2, in the reference's order
-
-    def set_modes() -> None:
-        if mode == "always" and not noise.probing:
-            world_model.q_ensemble.train(True)
-            world_model.target_q_ensemble.train(True)
-
-    return set_modes
+def share_our_noise(model: Any) -> None:
+    """Make our model take both Q heads in the reference's order; π's noise and the dropout masks come from the
+    stream inside :func:`drawing_from` (our model's ``q_dropout`` says when its heads drop, as the reference's)."""
+    model.policy.world_model.random_q_heads = lambda n=2: th.arange(n)  # both heads of num_q = 2
 
 
 @contextmanager

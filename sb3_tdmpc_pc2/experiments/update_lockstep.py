@@ -16,8 +16,9 @@ noise" is a measured band (how far the same code moves when only the data differ
 
 The reference's Q dropout is always on: its ``Ensemble`` runs a copy of the first head made at construction, whose
 training flag no later ``train()``/``eval()`` reaches, so every Q evaluation (TD targets, target heads, planning)
-drops entries. Ours drops only in the online heads during training. ``--q-dropout train`` (default) runs the
-reference with ours; ``--q-dropout always`` runs ours with the reference's. ``--noise own`` leaves both codes'
+drops entries. Ours drops only in the online heads during training by default. ``--q-dropout train`` (default) runs
+the reference with ours; ``--q-dropout always`` runs ours with the reference's, our policy's own
+``q_dropout="always"`` option. ``--noise own`` leaves both codes'
 own draws (and the reference's dropout) as they are.
 
 Every ``--every`` updates it writes a row: for each agent the running Q scale ``S_q``, the mean and spread of
@@ -247,6 +248,7 @@ def run(
                 enc_dim=settings["enc_dim"],
                 num_q=settings["num_q"],
                 compile=False,
+                q_dropout=q_dropout,
             ),
         )
         if settings["num_q"] != 2 and noise == "shared":
@@ -259,17 +261,16 @@ def run(
     if init == "shared":
         copy_weights_to_reference(ours.policy.world_model, agent.model)
     shared = SharedNoise(seed)
-    set_modes = {"our": lambda: None, "band": lambda: None}
     if noise == "shared":
         share_reference_noise(agent, shared, q_dropout)
-        set_modes["our"] = share_our_noise(ours, shared, q_dropout)
+        share_our_noise(ours)
     other = None
     if band:
         other = our_model()
         other.policy.world_model.load_state_dict(ours.policy.world_model.state_dict())
         other.replay_buffer = _SameBatches(buffer, batch_size, seed + 1)
         if noise == "shared":
-            set_modes["band"] = share_our_noise(other, shared, q_dropout)
+            share_our_noise(other)
     reference_sampler = _ReferenceSampler(batches)
     state = np.random.get_state()
     np.random.seed(seed + 10_000)
@@ -302,10 +303,9 @@ def run(
             "pi_std": float(log_std.exp().mean()),
         }
 
-    def our_update(model: Any, name: str, done: int) -> None:
+    def our_update(model: Any, done: int) -> None:
         shared.begin(done)
         model.policy.set_training_mode(True)
-        set_modes[name]()
         model._update(batch_size)
         model.policy.set_training_mode(False)
 
@@ -315,10 +315,10 @@ def run(
             batches.next()
             shared.begin(done)
             agent.update(reference_sampler)
-            our_update(ours, "our", done)
+            our_update(ours, done)
             if other is not None:
                 other.replay_buffer.next()
-                our_update(other, "band", done)
+                our_update(other, done)
             if done % every == 0 or done == updates or done == 1:
                 # the probes: each agent's with the same fixed noise, and no dropout (the reference's Q drops in
                 # eval mode too)
