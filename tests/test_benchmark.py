@@ -2,6 +2,8 @@
 ``python -m sb3_tdmpc_pc2.benchmarks.benchmark``."""
 
 import json
+import os
+import subprocess
 
 import pytest
 import torch as th
@@ -191,3 +193,67 @@ def test_reference_agent_configuration_and_path_errors(tmp_path):
     (tmp_path / "tdmpc_square" / "tdmpc_square").mkdir(parents=True)
     (tmp_path / "tdmpc_square" / "tdmpc_square" / "tdmpc_square.py").write_text("")
     assert find_reference_package(tmp_path) == tmp_path / "tdmpc_square"
+
+
+def _assert_provenance(data, command):
+    from sb3_tdmpc_pc2.benchmarks import machine
+
+    assert set(machine.PROVENANCE_KEYS) <= set(data)
+    assert data["command"] == command and data["torch"] == th.__version__
+    assert data["cpu_model"] == machine.cpu_model() and data["cpu_cores"] == os.cpu_count()
+    commit, dirty = machine.git_commit()
+    assert (data["commit"], data["dirty"]) == (commit, dirty)
+
+
+def test_provenance_names_the_commit_the_machine_torch_and_the_command():
+    from sb3_tdmpc_pc2.benchmarks import machine
+
+    data = machine.provenance("python -m sb3_tdmpc_pc2.benchmarks.packing --steps 5")
+    assert set(data) == set(machine.PROVENANCE_KEYS)
+    _assert_provenance(data, "python -m sb3_tdmpc_pc2.benchmarks.packing --steps 5")
+    assert data["machine"] == f"{data['cpu_model']}, {data['cpu_cores']} cores"
+    head = subprocess.run(["git", "-C", str(machine.CHECKOUT), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:  # a checkout: its HEAD; outside one no commit is guessed
+        assert data["commit"] == head.stdout.strip() and isinstance(data["dirty"], bool)
+        # a folder inside the checkout is not a checkout of its own (an installed package in a venv inside one)
+        assert machine.git_commit(machine.CHECKOUT / "sb3_tdmpc_pc2") == (None, None)
+    else:
+        assert data["commit"] is None and data["dirty"] is None
+    assert machine.command_line("m", ["--machine", "two cores, quiet"]) == "python -m m --machine 'two cores, quiet'"
+
+
+def test_every_benchmark_json_records_its_provenance(monkeypatch, tmp_path, capsys):
+    """The JSON of each benchmark tool, its measurements stubbed (no timing runs)."""
+    from sb3_tdmpc_pc2.benchmarks import gpu_packing, packing, profile_small
+
+    def child(env_id, mode, size, steps, warmup, warm_cache):
+        figures = dict.fromkeys(("env_steps_per_s_per_core", "first_planned_step_s", "plan_ms_per_seed_step"), 1.0)
+        return {"env": env_id, "mode": mode, "P": size, "training_median_env_steps_per_s": 1.0, **figures}
+
+    monkeypatch.setattr(packing, "_child", lambda *args: {**child(*args), "update_ms_per_seed_step": 1.0})
+    out = tmp_path / "packing.json"
+    argv = ["--envs", "cartpole-swingup", "--packs", "2", "--out", str(out)]
+    assert packing.main(argv) == json.loads(out.read_text())
+    rows = json.loads(out.read_text())
+    assert [(row["mode"], row["P"]) for row in rows] == [("unpacked", 1), ("packed", 2)]
+    for row in rows:
+        _assert_provenance(row, "python -m sb3_tdmpc_pc2.benchmarks.packing " + " ".join(argv))
+
+    monkeypatch.setattr(gpu_packing, "run", lambda *args: {"device": "NVIDIA H100", "unpacked": {}})
+    out = tmp_path / "gpu.json"
+    result = gpu_packing.main(["--out", str(out)])
+    assert json.loads(out.read_text()) == result and result["device"] == "NVIDIA H100"
+    _assert_provenance(result, f"python -m sb3_tdmpc_pc2.benchmarks.gpu_packing --out {out}")
+
+    monkeypatch.setattr(profile_small, "profile", lambda *args: {"plan": {"matmul ms": 1.0}})
+    profile_small.main(["--steps", "10"])
+    data = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert data["plan"] == {"matmul ms": 1.0}
+    _assert_provenance(data, "python -m sb3_tdmpc_pc2.benchmarks.profile_small --steps 10")
+
+    stub = {"device": "cpu", "machine": "two cores, quiet", "torch": th.__version__}
+    monkeypatch.setattr(benchmark, "run", lambda args: dict(stub))
+    benchmark.main(["--machine", "two cores, quiet"])
+    data = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert data["machine"] == "two cores, quiet"  # --machine's label stays; the CPU is in cpu_model, cpu_cores
+    _assert_provenance(data, "python -m sb3_tdmpc_pc2.benchmarks.benchmark --machine 'two cores, quiet'")

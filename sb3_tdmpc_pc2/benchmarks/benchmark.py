@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import statistics
-import sys
 import tempfile
 from collections.abc import Sequence
 from typing import Any
@@ -30,7 +28,7 @@ import torch as th
 from sb3_tdmpc_pc2.allocator import keep_freed_memory
 from sb3_tdmpc_pc2.benchmarks.benches import CPU_SMALL, LEARN_ENV, bench_config, bench_cpu_small, bench_learn
 from sb3_tdmpc_pc2.benchmarks.children import _compile_time_child, _memory_child, compile_seconds, learn_peak_rss_mb
-from sb3_tdmpc_pc2.benchmarks.machine import machine_description, peak_rss_mb
+from sb3_tdmpc_pc2.benchmarks.machine import command_line, machine_description, peak_rss_mb, provenance
 from sb3_tdmpc_pc2.benchmarks.probes import PROBE_SHAPES, MatmulProbe
 from sb3_tdmpc_pc2.benchmarks.report import _json_safe, write_markdown
 from sb3_tdmpc_pc2.benchmarks.synthetic import BUFFER_LIMIT_BYTES, _dims, buffer_bytes_per_step
@@ -285,8 +283,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(json.dumps(child))
         return child
     results = run(args)
-    command = "python -m sb3_tdmpc_pc2.benchmarks.benchmark " + shlex.join(sys.argv[1:] if argv is None else argv)
-    results["command"] = command.strip()
+    # the commit, CPU, torch and command of every JSON (its own "machine", --machine's label where given, stays)
+    results = {**provenance(command_line("sb3_tdmpc_pc2.benchmarks.benchmark", argv)), **results}
     if args.markdown:
         write_markdown(args.markdown, results, results["command"])
     print(json.dumps(_json_safe(results), sort_keys=True, allow_nan=False))

@@ -9,7 +9,8 @@ the plan (encode + MPPI, 512 samples, 6 iterations) and the update (batch 256) o
 :class:`~sb3_tdmpc_pc2.packing.SeedPack` of P = 1, 4, 16 such models (per call and per seed), then
 ``--learn-steps`` env steps of ``TDMPCPC2("h1hand-run")`` (the paper's settings) with their wall time. Eager by
 default (``--compile`` to compile: longer). On a CPU-only machine ``--device cpu --model-size cpu`` runs the same
-script at the CPU configuration (a smoke test of the script, not a GPU figure).
+script at the CPU configuration (a smoke test of the script, not a GPU figure). The JSON records the commit, the
+host's CPU model and cores, torch's version and the command beside the figures.
 """
 
 from __future__ import annotations
@@ -143,7 +144,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--compile", action="store_true")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
+    from sb3_tdmpc_pc2.benchmarks.machine import command_line, provenance
+
     result = run(args.device, args.model_size, args.packs, args.learn_steps, args.calls, args.repeats, args.compile)
+    # the commit, the host's CPU, torch and the command ("device" names the GPU)
+    result = {**provenance(command_line("sb3_tdmpc_pc2.benchmarks.gpu_packing", argv)), **result}
     print(json.dumps(result, indent=1))
     if args.out:
         with open(args.out, "w") as file:

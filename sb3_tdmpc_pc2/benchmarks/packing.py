@@ -11,7 +11,8 @@ ending with one evaluation (a planner and a pi episode under the paper's protoco
 ``compare``'s 5 + 5 episodes every 25k steps). Reported per measurement: env steps/s per core (all the pack's seeds
 together), the seconds of the first planned step (the compile, on a fresh Inductor cache unless ``--warm-cache``),
 and the plan's and the update's milliseconds per seed and step in the window (a pack's rounds divided by P; the
-evaluation's plans count as the plan's).
+evaluation's plans count as the plan's). ``--out`` writes the rows as JSON, each with the commit, the machine
+(CPU model and cores), torch's version and the command (:func:`sb3_tdmpc_pc2.benchmarks.machine.provenance`).
 """
 
 from __future__ import annotations
@@ -219,6 +220,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         return []
     import numpy as np
 
+    from sb3_tdmpc_pc2.benchmarks.machine import command_line, provenance
+
+    origin = provenance(command_line("sb3_tdmpc_pc2.benchmarks.packing", argv))  # on every row: the JSON is a list
     rows = []
     for env_id in args.envs:
         runs = [("unpacked", 1)] + [("packed", size) for size in args.packs if size >= 1]
@@ -235,6 +239,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             ):
                 row[key] = float(np.median([r[key] for r in repeats]))
             row["repeats"] = [r["env_steps_per_s_per_core"] for r in repeats]
+            row.update(origin)
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(markdown(rows))

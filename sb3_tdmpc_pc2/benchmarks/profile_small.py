@@ -10,7 +10,8 @@ Profiles the cpu_small configuration (``zoo_configs/cpu_small``) compiled, at on
   loop, logging, callbacks).
 
 Figures are milliseconds per call (per env step for ``learn``); profilers add their own overhead, so the
-shares matter more than the sums. The last line of output is a JSON object with every figure.
+shares matter more than the sums. The last line of output is a JSON object with every figure, the commit, the
+machine (CPU model and cores), torch's version and the command.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import torch as th
 
 from sb3_tdmpc_pc2.algorithm import TDMPCPC2
 from sb3_tdmpc_pc2.benchmarks.benches import cpu_small_keywords
+from sb3_tdmpc_pc2.benchmarks.machine import command_line, provenance
 from sb3_tdmpc_pc2.benchmarks.synthetic import _build, _fill
 
 
@@ -103,6 +105,24 @@ def learn_breakdown(env: str, steps: int) -> dict[str, float]:
     return out
 
 
+def profile(env_id: str, dims: str, steps: int, calls: int) -> dict[str, Any]:
+    """The figures of :func:`main`: the plan's and the update's kernel breakdown at ``dims`` (``OBSxACT``), ``calls``
+    calls each, and ``learn``'s on ``env_id`` over ``steps`` steps, at one torch thread."""
+    import torch._inductor.config as inductor_config
+
+    inductor_config.cpp.enable_kernel_profile = True  # each Inductor kernel as a profiler event
+    th.set_num_threads(1)
+    obs_dim, action_dim = (int(x) for x in dims.split("x"))
+    model = _build(obs_dim, action_dim, None, th.device("cpu"), None, compile=True, **cpu_small_keywords())
+    obs, warm = th.randn(1, obs_dim), th.zeros(1, model.horizon, action_dim)
+    results: dict[str, Any] = {"plan": kernel_breakdown(lambda: model.policy.act(obs, warm), calls)}
+    _fill(model.replay_buffer, 600)
+    model.policy.set_training_mode(True)
+    results["update"] = kernel_breakdown(lambda: model._update(model.batch_size), calls)
+    results["learn"] = learn_breakdown(env_id, steps)
+    return results
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_tdmpc_pc2.benchmarks.profile_small", description=__doc__.split("\n\n")[0]
@@ -112,22 +132,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--steps", type=int, default=1000, help="profiled learn steps")
     parser.add_argument("--calls", type=int, default=100, help="profiled plan and update calls")
     args = parser.parse_args(argv)
-    import torch._inductor.config as inductor_config
-
-    inductor_config.cpp.enable_kernel_profile = True  # each Inductor kernel as a profiler event
-    th.set_num_threads(1)
-    obs_dim, action_dim = (int(x) for x in args.dims.split("x"))
-    model = _build(obs_dim, action_dim, None, th.device("cpu"), None, compile=True, **cpu_small_keywords())
-    obs, warm = th.randn(1, obs_dim), th.zeros(1, model.horizon, action_dim)
-    results: dict[str, Any] = {"plan": kernel_breakdown(lambda: model.policy.act(obs, warm), args.calls)}
-    _fill(model.replay_buffer, 600)
-    model.policy.set_training_mode(True)
-    results["update"] = kernel_breakdown(lambda: model._update(model.batch_size), args.calls)
-    results["learn"] = learn_breakdown(args.env, args.steps)
+    results = profile(args.env, args.dims, args.steps, args.calls)
     for part, figures in results.items():
         print(part)
         for key, value in figures.items():
             print(f"  {key:45s} {value:8.3f}")
+    results = {**provenance(command_line("sb3_tdmpc_pc2.benchmarks.profile_small", argv)), **results}
     print(json.dumps(results))
     return results
 
