@@ -57,3 +57,70 @@ def test_zoo_trial_id_0_applies_that_trials_parameters(tmp_path: Path) -> None:
     assert _hyperparameters(tmp_path, 1)["prior_coef"] == 0.2  # other ids as before
     # --hyperparams still come last, as for any other trial
     assert _hyperparameters(tmp_path, 0, prior_coef=3.0)["prior_coef"] == 3.0
+
+
+# ------------------------------------------------------------------ 3: aggregate on a damaged evaluations.csv
+TABLE = "algo,seed,timesteps,mean_reward,run_seconds,protocol\n" + "".join(
+    f"{algo},{seed},{step},{10 * seed + step / 10 + offset},12.5,fixed\n"
+    for algo, offset in (("x", 5), ("y", 0))
+    for seed in range(2)
+    for step in (0, 100)
+)
+
+
+def _aggregate(runs_dir: Path, *extra: str) -> str:
+    pytest.importorskip("rliable")
+    from sb3_tdmpc_pc2.experiments.aggregate import main
+
+    args = ["--tasks", "task-a", "--algos", "x", "y", "--seeds", "2", "--step", "100", "--runs-dir", str(runs_dir)]
+    return main([*args, "--out", str(runs_dir / "out"), "--no-action-dims", "--bootstrap-reps", "20", *extra])
+
+
+def _published(tmp_path: Path, text: str) -> Path:
+    (tmp_path / "task-a").mkdir(parents=True, exist_ok=True)
+    (tmp_path / "task-a" / "evaluations.csv").write_text(text)
+    return tmp_path / "task-a" / "evaluations.csv"
+
+
+@pytest.mark.parametrize(
+    "damage, line, problem",
+    [
+        (lambda text: text[:-3], 9, r"protocol is 'fix', none of .*it is the last line and has no line end"),
+        (lambda text: text[: text.rindex(",")], 9, r"5 fields where the header names 6 .*it is the last line"),
+        (lambda text: text.replace("\ny,1,", "\ny,abc,", 1), 8, r"seed is 'abc', not an integer"),
+        (lambda text: text.replace(",12.5,", ",twelve,", 1), 2, r"run_seconds is 'twelve', not a number"),
+    ],
+)
+def test_a_damaged_table_is_named_with_its_line_and_fault(tmp_path: Path, damage, line: int, problem: str) -> None:
+    path = _published(tmp_path, damage(TABLE))
+    with pytest.raises(ValueError, match=rf"^{path}, line {line}: {problem}") as raised:
+        _aggregate(tmp_path)
+    # not a task left out for another reason: no advice about --runs-dir or --step, no protocol mix
+    assert "--runs-dir" not in str(raised.value) and "--step" not in str(raised.value)
+    assert "protocol (" not in str(raised.value)
+
+
+def test_an_empty_table_is_named(tmp_path: Path) -> None:
+    path = _published(tmp_path, "")
+    with pytest.raises(ValueError, match=rf"^{path} is empty \(not even its header line"):
+        _aggregate(tmp_path)
+
+
+def test_a_runs_own_damaged_table_is_named_too(tmp_path: Path) -> None:
+    from sb3_tdmpc_pc2.experiments.evaluations import load_runs
+
+    run = tmp_path / "runs" / "x" / "seed_0"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text('{"attempts": [{"seconds": 1.0}], "done": true}')
+    (run / "evaluations.csv").write_text("timesteps,mean_reward,protocol\n50,1.5,paper\n100,2")
+    with pytest.raises(ValueError, match=rf"^{run / 'evaluations.csv'}, line 3: 2 fields where the header names 3"):
+        load_runs(tmp_path, ["x"], [0])
+
+
+def test_an_intact_table_reads_as_before_and_a_missing_seed_reads_once(tmp_path: Path) -> None:
+    _published(tmp_path, TABLE)
+    assert "| x | 0.020 [0.015, 0.025] |" in _aggregate(tmp_path)
+    _published(tmp_path, "".join(line for line in TABLE.splitlines(True) if not line.startswith("y,1,")))
+    with pytest.raises(ValueError, match=r"has no evaluations of y seed\(s\) \[1\]") as raised:
+        _aggregate(tmp_path)
+    assert ".." not in str(raised.value)

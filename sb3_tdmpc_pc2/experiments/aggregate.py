@@ -36,6 +36,7 @@ import numpy as np
 
 from sb3_tdmpc_pc2.experiments.evaluations import (
     PROTOCOL_COLUMN,
+    DamagedTableError,
     load_reference,
     load_runs,
     positive_int,
@@ -81,6 +82,7 @@ def load_task(
     """The task's scores when every run of every algorithm was evaluated at ``step``; otherwise ``None``.
 
     :param protocol: of a published ``evaluations.csv`` that holds runs of both protocols, the ones to read
+    :raises DamagedTableError: for an ``evaluations.csv`` that cannot be read as written (a row cut off, ...)
     """
     out = runs_dir / task
     folders = [out / "runs" / algo / f"seed_{seed}" for algo in algos for seed in range(seeds)]
@@ -91,6 +93,8 @@ def load_task(
     elif (out / "evaluations.csv").exists():
         try:
             runs = read_evaluations(out / "evaluations.csv", algos, range(seeds), protocol)
+        except DamagedTableError:  # not a task still running: the file is to be mended
+            raise
         except ValueError:
             return None
     else:
@@ -530,7 +534,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     tasks = [scores for scores in loaded.values() if scores is not None]
     missing = [task for task, scores in loaded.items() if scores is None]
     reasons = [
-        missing_reason(args.runs_dir, task, args.algos, args.seeds, args.step, args.protocol) for task in missing
+        missing_reason(args.runs_dir, task, args.algos, args.seeds, args.step, args.protocol).rstrip(".")
+        for task in missing
     ]
     hint = (
         f"aggregate reads each task's runs from RUNS_DIR/TASK (--runs-dir {args.runs_dir}); compare writes them to "

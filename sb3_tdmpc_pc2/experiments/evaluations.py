@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.evaluation import PROTOCOLS
 
 #: The value-bias metrics of the TD-MPC family's evaluations, after ``timesteps, mean_reward``.
 BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
@@ -23,19 +24,104 @@ BIAS_COLUMNS = ("mean_reward_pi", "q_estimate", "mc_return", "value_bias_pct")
 #: for other algorithms). Tables made before it was recorded lack it; their planner returns used "fixed" noise.
 PROTOCOL_COLUMN = "protocol"
 PROTOCOL_BEFORE = "fixed"
+#: The values of the protocol column: the planner's protocols, and "deterministic" (other algorithms' runs).
+PROTOCOL_VALUES = (*PROTOCOLS, "deterministic")
+#: The column of the published ``evaluations.csv`` that holds each run's wall-clock seconds (all attempts).
+RUN_SECONDS = "run_seconds"
+#: The columns a table's reader checks: integers, and numbers (empty where a run has no such metric).
+INTEGER_COLUMNS = ("seed", "timesteps")
+NUMBER_COLUMNS = ("mean_reward", *BIAS_COLUMNS, RUN_SECONDS)
+
+
+class DamagedTableError(ValueError):
+    """A table of evaluations that cannot be read as written (an empty file, a row cut off, a value that is not a
+    number); the message names the file, the line and what is wrong with it."""
+
+
+def read_table(path: Path, required: Sequence[str]) -> Any:
+    """``path`` (an ``evaluations.csv``) as a pandas frame, once every line has been checked: the header holds the
+    ``required`` columns, every row has the header's number of fields and a value in each ``required`` column,
+    ``seed`` and ``timesteps`` are integers, the metrics numbers, ``protocol`` one of :data:`PROTOCOL_VALUES`.
+    Blank lines are skipped, as pandas skips them.
+
+    :raises DamagedTableError: for an empty file or the first line that fails a check, naming the file, the line
+        and what is wrong with it
+    """
+    import csv
+
+    import pandas as pd
+
+    text = path.read_text()
+    if not text.strip():
+        raise DamagedTableError(
+            f"{path} is empty (not even its header line, {','.join(required)},...): write it again, or remove it."
+        )
+    rows = list(csv.reader(text.splitlines()))
+    header = rows[0]
+    missing = [column for column in required if column not in header]
+    if missing:
+        raise DamagedTableError(
+            f"{path} is not an evaluations.csv of compare or reference_loop: its header (line 1) has no "
+            f"{', '.join(missing)} (it reads {','.join(header)!r}; such a table has {', '.join(required)})."
+        )
+    for number, row in enumerate(rows[1:], start=2):
+        problem = _row_problem(header, row, required) if row else None
+        if problem is not None:
+            cut = number == len(rows) and not text.endswith("\n")
+            raise DamagedTableError(
+                f"{path}, line {number}: {problem}"
+                + ("; it is the last line and has no line end: cut off while being written" if cut else "")
+                + ". Repair that line or delete it, or write the table again."
+            )
+    return pd.read_csv(path)
+
+
+def _row_problem(header: Sequence[str], row: Sequence[str], required: Sequence[str]) -> str | None:
+    """What is wrong with one row of a table whose columns are ``header`` (``None``: nothing)."""
+    if len(row) != len(header):
+        return f"{len(row)} fields where the header names {len(header)} ({','.join(header)})"
+    for column, value in zip(header, row, strict=True):
+        if value == "":
+            if column in required:
+                return f"no value of {column}"
+            continue
+        if column in INTEGER_COLUMNS and not _is_integer(value):
+            return f"{column} is {value!r}, not an integer"
+        if column in NUMBER_COLUMNS and not _is_number(value):
+            return f"{column} is {value!r}, not a number"
+        if column == PROTOCOL_COLUMN and value not in PROTOCOL_VALUES:
+            return f"{column} is {value!r}, none of {', '.join(PROTOCOL_VALUES)}"
+    return None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _is_integer(text: str) -> bool:
+    return _is_number(text) and float(text).is_integer()
+
+
+#: The columns every row of a run's own ``evaluations.csv`` (``runs/NAME/seed_S/``) has a value in.
+RUN_COLUMNS = ("timesteps", "mean_reward")
+#: The columns every row of the published ``evaluations.csv`` (:func:`write_evaluations`) has a value in.
+PUBLISHED_COLUMNS = ("algo", "seed", "timesteps", "mean_reward", RUN_SECONDS)
 
 
 def load_runs(out: Path, algos: Sequence[str], seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
     """Per algo: ``timesteps`` (shared by its seeds) and one ``(seeds, steps)`` array per metric.
 
     :raises ValueError: for no seeds
+    :raises DamagedTableError: for an ``evaluations.csv`` that cannot be read as written (:func:`read_table`)
     """
-    import pandas as pd
-
     _check_seeds(seeds)
     results = {}
     for algo in algos:
-        frames = [pd.read_csv(out / "runs" / algo / f"seed_{seed}" / "evaluations.csv") for seed in seeds]
+        frames = [read_table(out / "runs" / algo / f"seed_{seed}" / "evaluations.csv", RUN_COLUMNS) for seed in seeds]
         steps = sorted(set.intersection(*(set(frame["timesteps"]) for frame in frames)))
         frames = [frame.drop_duplicates("timesteps", keep="last").set_index("timesteps").loc[steps] for frame in frames]
         infos = [json.loads((out / "runs" / algo / f"seed_{seed}" / "run.json").read_text()) for seed in seeds]
@@ -64,10 +150,6 @@ def positive_int(text: str) -> int:
 def _check_seeds(seeds: Sequence[int]) -> None:
     if len(seeds) == 0:
         raise ValueError("no seeds to load: pass at least one seed (--seeds 1 or more).")
-
-
-#: The column of the published ``evaluations.csv`` that holds each run's wall-clock seconds (all attempts).
-RUN_SECONDS = "run_seconds"
 
 
 def write_evaluations(path: Path, results: dict[str, dict[str, np.ndarray]]) -> None:
@@ -102,11 +184,10 @@ def read_evaluations(
     :param protocol: read only the rows of this protocol (rows of a table without the column are ``"fixed"``)
     :raises ValueError: when an algorithm or seed is not in the table, when an algorithm's rows are of more than
         one protocol and ``protocol`` is not given, or for no seeds
+    :raises DamagedTableError: for a table that cannot be read as written (:func:`read_table`)
     """
-    import pandas as pd
-
     _check_seeds(seeds)
-    table = pd.read_csv(path)
+    table = read_table(path, PUBLISHED_COLUMNS)
     if PROTOCOL_COLUMN not in table:
         table[PROTOCOL_COLUMN] = PROTOCOL_BEFORE
     table[PROTOCOL_COLUMN] = table[PROTOCOL_COLUMN].fillna(PROTOCOL_BEFORE).astype(str)

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.experiments.evaluations import read_table
 from sb3_tdmpc_pc2.experiments.statistics import interval_estimates
 
 #: our algorithm -> the reference's label of the same algorithm (:data:`reference_loop.ALGO_LABELS`)
@@ -44,15 +45,13 @@ def load_tables(paths: Sequence[Path]) -> Any:
     may be there under both evaluation protocols (:func:`our_protocol` chooses one).
 
     :raises ValueError: for a file without the columns of ``compare``'s table, or a row given twice
+    :raises DamagedTableError: for a file that cannot be read as written (a row cut off, a value not a number, ...)
     """
     import pandas as pd
 
     frames = []
     for path in paths:
-        frame = pd.read_csv(path)
-        missing = {"algo", "seed", "timesteps", "mean_reward"} - set(frame.columns)
-        if missing:
-            raise ValueError(f"{path} is not an evaluations.csv of compare or reference_loop: no {sorted(missing)}.")
+        frame = read_table(path, ("algo", "seed", "timesteps", "mean_reward"))
         if "protocol" not in frame:  # made before the column: the reference evaluates with fresh noise, we did not
             frame["protocol"] = ["paper" if str(algo).startswith("reference_") else "fixed" for algo in frame["algo"]]
         frames.append(frame)
