@@ -124,3 +124,42 @@ def test_an_intact_table_reads_as_before_and_a_missing_seed_reads_once(tmp_path:
     with pytest.raises(ValueError, match=r"has no evaluations of y seed\(s\) \[1\]") as raised:
         _aggregate(tmp_path)
     assert ".." not in str(raised.value)
+
+
+# ------------------------------------------------------------------ 5: fidelity's errors, its console script
+def _both_protocols(tmp_path: Path) -> list[str]:
+    rows = "".join(
+        f"tdmpcpc2,{seed},25000,{100 + seed + (400 if protocol == 'paper' else 0)},60.0,{protocol}\n"
+        for protocol in ("fixed", "paper")
+        for seed in range(2)
+    )
+    ours, reference = tmp_path / "ours.csv", tmp_path / "reference.csv"
+    ours.write_text("algo,seed,timesteps,mean_reward,run_seconds,protocol\n" + rows)
+    reference.write_text("algo,seed,timesteps,mean_reward\nreference_tdmpcpc2,0,25000,510.0\n")
+    return ["--env", "quadruped-walk", "--evaluations", str(ours), str(reference), "--out", str(tmp_path / "out")]
+
+
+def test_fidelity_reports_a_bad_input_as_one_line(tmp_path: Path, monkeypatch, capsys) -> None:
+    from sb3_tdmpc_pc2.experiments import fidelity
+
+    args = [*_both_protocols(tmp_path), "--steps", "25000", "--bootstrap-reps", "20"]
+    monkeypatch.setattr("sys.argv", ["tdmpcpc2-fidelity", *args])
+    with pytest.raises(SystemExit) as stopped:
+        fidelity.cli()
+    message = str(stopped.value.code)
+    assert message.startswith("fidelity: error: tdmpcpc2 has evaluations under more than one protocol (fixed, paper)")
+    assert "--protocol fixed or --protocol paper" in message and "Traceback" not in message
+    monkeypatch.setattr("sys.argv", ["tdmpcpc2-fidelity", *args, "--protocol", "paper"])
+    fidelity.cli()  # with --protocol: the page
+    assert "| 25000 | `tdmpcpc2` | 2 | 500.0, 501.0 |" in capsys.readouterr().out
+    monkeypatch.setattr("sys.argv", ["tdmpcpc2-fidelity", *args[:3], str(tmp_path / "none.csv"), *args[5:]])
+    with pytest.raises(SystemExit, match=r"^fidelity: error: --evaluations .*none.csv: no such file"):
+        fidelity.cli()
+
+
+def test_fidelity_is_a_console_script_beside_compare_and_aggregate() -> None:
+    from test_cli_help import console_scripts
+
+    scripts = console_scripts()
+    assert scripts["tdmpcpc2-fidelity"] == "sb3_tdmpc_pc2.experiments.fidelity:cli"
+    assert {"tdmpcpc2-compare", "tdmpcpc2-aggregate"} <= set(scripts)

@@ -51,6 +51,8 @@ def load_tables(paths: Sequence[Path]) -> Any:
 
     frames = []
     for path in paths:
+        if not path.is_file():
+            raise ValueError(f"--evaluations {path}: no such file.")
         frame = read_table(path, ("algo", "seed", "timesteps", "mean_reward"))
         if "protocol" not in frame:  # made before the column: the reference evaluates with fresh noise, we did not
             frame["protocol"] = ["paper" if str(algo).startswith("reference_") else "fixed" for algo in frame["algo"]]
@@ -86,8 +88,8 @@ def our_protocol(table: Any, protocol: str | None) -> Any:
         protocols = sorted(set(rows["protocol"]))
         if len(protocols) > 1:
             raise ValueError(
-                f"{algo} has evaluations under more than one protocol ({', '.join(protocols)}): "
-                "choose one (--protocol)."
+                f"{algo} has evaluations under more than one protocol ({', '.join(protocols)}): choose the ones "
+                f"to compare with {' or '.join(f'--protocol {name}' for name in protocols)}."
             )
     return table
 
@@ -309,5 +311,14 @@ def main(argv: Sequence[str] | None = None) -> str:
     return page
 
 
+def cli() -> None:
+    """The console script (``tdmpcpc2-fidelity``): :func:`main`, a bad input (a table of both protocols without
+    ``--protocol``, a damaged or missing file) reported without a traceback."""
+    try:
+        main()
+    except ValueError as error:
+        raise SystemExit(f"fidelity: error: {error}") from None
+
+
 if __name__ == "__main__":
-    main()
+    cli()
