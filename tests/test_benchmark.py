@@ -228,7 +228,8 @@ def test_every_benchmark_json_records_its_provenance(monkeypatch, tmp_path, caps
 
     def child(env_id, mode, size, steps, warmup, warm_cache):
         figures = dict.fromkeys(("env_steps_per_s_per_core", "first_planned_step_s", "plan_ms_per_seed_step"), 1.0)
-        return {"env": env_id, "mode": mode, "P": size, "training_median_env_steps_per_s": 1.0, **figures}
+        chunks = {"training_chunks_env_steps_per_s": [1.0] * 5, "training_median_env_steps_per_s": 1.0}
+        return {"env": env_id, "mode": mode, "P": size, "steps_per_seed": steps, **chunks, **figures}
 
     monkeypatch.setattr(packing, "_child", lambda *args: {**child(*args), "update_ms_per_seed_step": 1.0})
     out = tmp_path / "packing.json"
@@ -257,3 +258,20 @@ def test_every_benchmark_json_records_its_provenance(monkeypatch, tmp_path, caps
     data = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert data["machine"] == "two cores, quiet"  # --machine's label stays; the CPU is in cpu_model, cpu_cores
     _assert_provenance(data, "python -m sb3_tdmpc_pc2.benchmarks.benchmark --machine 'two cores, quiet'")
+
+
+def test_packing_table_of_saved_rows_with_the_windows_tail(tmp_path, capsys):
+    from sb3_tdmpc_pc2.benchmarks import packing
+
+    figures = dict(plan_ms_per_seed_step=2.0, update_ms_per_seed_step=5.0, first_planned_step_s=50.0)
+    row = dict(env="h1hand-run", mode="unpacked", P=1, steps_per_seed=1000, env_steps_per_s_per_core=50.0, **figures)
+    row |= dict(training_chunks_env_steps_per_s=[100.0] * 5, training_median_env_steps_per_s=100.0)
+    packed = row | dict(mode="packed", P=2, env_steps_per_s_per_core=40.0)  # 50 s window, 20 s of chunks
+    assert packing.tail_seconds(row) == pytest.approx(20.0 - 10.0) and packing.tail_seconds(packed) == 30.0
+    (tmp_path / "rows.json").write_text(json.dumps([row, packed]))
+    assert packing.main(["--table", str(tmp_path / "rows.json")]) == [row, packed]  # no measurement
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-2:] == [
+        "| h1hand-run | unpacked | 50.0 | 1.00 | 100.0 | 2.00 | 5.00 | 50 | 10.0 |",
+        "| h1hand-run | packed P = 2 | 40.0 | 0.80 | 100.0 | 2.00 | 5.00 | 50 | 30.0 |",
+    ]

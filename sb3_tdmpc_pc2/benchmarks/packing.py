@@ -11,8 +11,10 @@ ending with one evaluation (a planner and a pi episode under the paper's protoco
 ``compare``'s 5 + 5 episodes every 25k steps). Reported per measurement: env steps/s per core (all the pack's seeds
 together), the seconds of the first planned step (the compile, on a fresh Inductor cache unless ``--warm-cache``),
 and the plan's and the update's milliseconds per seed and step in the window (a pack's rounds divided by P; the
-evaluation's plans count as the plan's). ``--out`` writes the rows as JSON, each with the commit, the machine
-(CPU model and cores), torch's version and the command (:func:`sb3_tdmpc_pc2.benchmarks.machine.provenance`).
+evaluation's plans count as the plan's), and the window's tail after its chunks (the closing evaluation).
+``--table FILE.json ...`` prints the table of saved measurements. ``--out`` writes the rows as JSON, each with the
+commit, the machine (CPU model and cores), torch's version and the command
+(:func:`sb3_tdmpc_pc2.benchmarks.machine.provenance`).
 """
 
 from __future__ import annotations
@@ -172,6 +174,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=1, help="measurements of each (env, P); the median is reported")
     parser.add_argument("--warm-cache", action="store_true", help="keep Inductor's cache (default: a fresh one each)")
     parser.add_argument("--out", default=None, help="also write the measurements to this JSON file")
+    parser.add_argument(
+        "--table", nargs="+", default=None, metavar="JSON", help="print the table of saved measurements (no timing)"
+    )
     parser.add_argument("--child", nargs=5, default=None, help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
@@ -190,12 +195,22 @@ def _child(env_id: str, mode: str, size: int, steps: int, warmup: int, warm_cach
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
+def tail_seconds(row: dict[str, Any]) -> float:
+    """The seconds of a measurement's window outside its chunks: the window (all the pack's seed-steps over the rate
+    with the evaluation) less the chunks (each chunk's seed-steps over its rate). That is the closing evaluation,
+    and for P > 1 also the spread of the seeds' starts (the window starts at the first seed's, the chunks at the
+    last one's)."""
+    seed_steps = row["steps_per_seed"] * row["P"]
+    chunks = row["training_chunks_env_steps_per_s"]
+    return seed_steps / row["env_steps_per_s_per_core"] - sum(seed_steps / len(chunks) / rate for rate in chunks)
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The table of BENCHMARKS.md: per env, unpacked first, then each P with its ratio to unpacked."""
     lines = [
         "| env | run | env steps/s per core (with the evaluation) | × unpacked | training alone, median of 5 chunks "
-        "| plan ms / seed-step | update ms / seed-step | first planned step (s) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| plan ms / seed-step | update ms / seed-step | first planned step (s) | window's tail after the chunks (s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for env_id in dict.fromkeys(row["env"] for row in rows):
         mine = [row for row in rows if row["env"] == env_id]
@@ -207,7 +222,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
                 f"| {env_id} | {label} | {row['env_steps_per_s_per_core']:.1f} | {ratio} | "
                 f"{row['training_median_env_steps_per_s']:.1f} | "
                 f"{row['plan_ms_per_seed_step']:.2f} | {row['update_ms_per_seed_step']:.2f} | "
-                f"{row['first_planned_step_s']:.0f} |"
+                f"{row['first_planned_step_s']:.0f} | {tail_seconds(row):.1f} |"
             )
     return "\n".join(lines)
 
@@ -218,6 +233,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         env_id, mode, size, steps, warmup = args.child
         print(json.dumps(measure(env_id, mode, int(size), int(steps), int(warmup))))
         return []
+    if args.table is not None:
+        rows = [row for path in args.table for row in json.loads(open(path).read())]
+        print(markdown(rows))
+        return rows
     import numpy as np
 
     from sb3_tdmpc_pc2.benchmarks.machine import command_line, provenance
