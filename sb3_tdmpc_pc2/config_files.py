@@ -1,6 +1,6 @@
 """Our rl-zoo3 config files: where they are (the checkout's ``zoo_configs/`` or the installed copy), where a
 relative path given on a command line points, and the entry of an env in one (a variant's ``base:`` resolved, an
-env's alias).
+env's alias). The published curves (``results/reference/``, ``--reference``) are installed and found the same way.
 
 Both ``python -m sb3_tdmpc_pc2.zoo`` and the experiment commands (``compare``) read configs through this module,
 so it imports neither of them.
@@ -16,6 +16,8 @@ from typing import Any
 
 #: Where a (non-editable) ``pip install`` puts ``zoo_configs/``, under its prefix (setup.cfg's ``data_files``).
 INSTALLED_CONFIGS = Path("share", "sb3_tdmpc_pc2", "zoo_configs")
+#: Where it puts the published curves, ``results/reference/`` (``NAME/ENV.csv``), beside them.
+INSTALLED_REFERENCE = Path("share", "sb3_tdmpc_pc2", "results", "reference")
 
 
 def config_dir() -> Path:
@@ -31,7 +33,8 @@ def config_dir() -> Path:
 def config_roots() -> list[Path]:
     """The folders a relative config path is also looked for in, after the working directory: the one above the
     installed ``zoo_configs/`` (``<prefix>/share/sb3_tdmpc_pc2``) and the one above :func:`config_dir` (the
-    checkout, in an editable install), so that the documented ``zoo_configs/cpu_small/...`` paths work anywhere."""
+    checkout, in an editable install), so that the documented ``zoo_configs/cpu_small/...`` and
+    ``results/reference`` paths work anywhere."""
     roots = [(Path(sys.prefix) / INSTALLED_CONFIGS).parent, config_dir().parent]
     unique: list[Path] = []
     for root in roots:
@@ -42,8 +45,8 @@ def config_roots() -> list[Path]:
 
 def resolve_config_path(path: str | Path, flag: str = "--conf-file", kind: str = "file") -> Path:
     """``path`` as given where it exists from the working directory (or is absolute); else, for a relative path,
-    the first of :func:`config_roots` that holds it (``zoo_configs/cpu_small/tdmpcpc2.yml`` of the installed copy
-    when run outside the clone).
+    the first of :func:`config_roots` that holds it (``zoo_configs/cpu_small/tdmpcpc2.yml`` or
+    ``results/reference`` of the installed copy when run outside the clone).
 
     :param flag: the command line's flag, for the message
     :param kind: ``"file"`` or ``"folder"``: what ``path`` must be
@@ -63,7 +66,7 @@ def resolve_config_path(path: str | Path, flag: str = "--conf-file", kind: str =
     raise ValueError(
         f"{flag} {path}: no such {kind}. Looked in {' and in '.join(str(place) for place in looked)}. Give a path "
         f"that exists from the working directory ({Path.cwd()}), or one relative to {config_roots()[0]} (the "
-        "installed zoo_configs/ lies there)."
+        "installed zoo_configs/ and results/reference/ lie there)."
     )
 
 

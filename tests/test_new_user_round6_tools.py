@@ -163,3 +163,28 @@ def test_fidelity_is_a_console_script_beside_compare_and_aggregate() -> None:
     scripts = console_scripts()
     assert scripts["tdmpcpc2-fidelity"] == "sb3_tdmpc_pc2.experiments.fidelity:cli"
     assert {"tdmpcpc2-compare", "tdmpcpc2-aggregate"} <= set(scripts)
+
+
+# ------------------------------------------------------------------ 6: --reference results/reference, installed
+def test_reference_results_reference_resolves_to_the_installed_copy(tmp_path: Path, monkeypatch) -> None:
+    """Outside the clone, ``--reference results/reference`` (README, docs/compare.md) reads the curves a wheel
+    installs under ``<prefix>/share/sb3_tdmpc_pc2/results/reference``; a folder that exists is used as given."""
+    from sb3_tdmpc_pc2.config_files import INSTALLED_REFERENCE
+    from sb3_tdmpc_pc2.experiments.compare import main as compare
+
+    prefix, elsewhere = tmp_path / "prefix", tmp_path / "elsewhere"
+    installed = prefix / INSTALLED_REFERENCE / "tdmpc2"
+    installed.mkdir(parents=True)
+    (installed / "task-a.csv").write_text("step,reward,seed\n100,40.0,0\n100,60.0,1\n")
+    (installed / "cartpole-swingup.csv").write_text("step,reward,seed\n100,1.0,0\n")
+    _published(elsewhere, TABLE)
+    monkeypatch.setattr("sys.prefix", str(prefix))
+    monkeypatch.chdir(elsewhere)
+    report = _aggregate(elsewhere, "--reference", "results/reference")
+    assert "| tdmpc2 (published, 2 runs) | 0.050 | 0.050 | 1 |" in report  # the installed curve's mean, 50
+    reference_flag = ["--reference", "results/reference/"]  # as the README writes it
+    with pytest.raises(ValueError, match="--algos nonexistent: no config"):  # past the --reference check
+        compare(["--env", "cartpole-swingup", "--algos", "nonexistent", "--timesteps", "100", *reference_flag])
+    (elsewhere / "results" / "reference" / "tdmpc2").mkdir(parents=True)  # a folder there is used as given
+    (elsewhere / "results" / "reference" / "tdmpc2" / "task-a.csv").write_text("step,reward,seed\n100,20.0,0\n")
+    assert "| tdmpc2 (published, 1 runs) | 0.020 |" in _aggregate(elsewhere, "--reference", "results/reference")

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_tdmpc_pc2.config_files import resolve_config_path
 from sb3_tdmpc_pc2.experiments.evaluations import (
     PROTOCOL_COLUMN,
     DamagedTableError,
@@ -495,7 +496,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--step", type=int, default=100_000, help="the evaluation step to aggregate")
     parser.add_argument("--scale", type=float, default=1000.0, help="returns are divided by this (DMC: 1000)")
     parser.add_argument("--runs-dir", type=Path, default=Path("compare"), help="compare's output folders")
-    parser.add_argument("--reference", type=Path, default=None, help="published curves: DIR/NAME/TASK.csv")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="published curves: DIR/NAME/TASK.csv; results/reference (TD-MPC2's) is installed with the package",
+    )
     parser.add_argument(
         "--scores", type=Path, default=None, help="an earlier aggregate's scores.json for tasks not in RUNS_DIR"
     )
@@ -524,6 +530,9 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parse_args(argv)
     if len(set(args.algos)) != len(args.algos):
         raise ValueError(f"--algos has duplicates: {args.algos}.")
+    reference = None
+    if args.reference is not None:  # results/reference: the checkout's, or the copy installed with the package
+        reference = resolve_config_path(args.reference, "--reference", kind="folder")
     loaded = {
         task: load_task(args.runs_dir, task, args.algos, args.seeds, args.step, args.protocol) for task in args.tasks
     }
@@ -559,7 +568,7 @@ def main(argv: Sequence[str] | None = None) -> str:
             args.scale,
             args.bootstrap_reps,
             args.out,
-            args.reference,
+            reference,
             args.published,
             dims,
             args.seed,

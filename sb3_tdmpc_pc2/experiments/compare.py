@@ -86,7 +86,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--save-freq", type=int, default=None, help="steps between checkpoints (default: eval-freq)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: compare/ENV)")
     parser.add_argument("--conf-dir", type=Path, default=None, help="folder of NAME.yml (default: zoo_configs)")
-    parser.add_argument("--reference", type=Path, default=None, help="published curves: DIR/NAME/ENV.csv")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="published curves: DIR/NAME/ENV.csv; results/reference (TD-MPC2's) is installed with the package",
+    )
     parser.add_argument("--backend", choices=["ray", "local"], default="ray", help="Ray tasks or a local process pool")
     parser.add_argument(
         "--address", default=None, help="Ray cluster to join ('auto' or HOST:PORT); default: a local one"
@@ -187,8 +192,10 @@ def main(argv: Sequence[str] | None = None) -> str:
 
     conf_dir = resolve_config_path(args.conf_dir, "--conf-dir", kind="folder") if args.conf_dir else CONFIG_DIR
     check_env(args.env)
-    if args.reference is not None:
-        check_reference(args.reference, args.env)
+    reference = None
+    if args.reference is not None:  # results/reference: the checkout's, or the copy installed with the package
+        reference = resolve_config_path(args.reference, "--reference", kind="folder")
+        check_reference(reference, args.env)
     algos = resolve_algos(args.algos, conf_dir)
     out = args.out or Path("compare") / args.env
     run_dirs = {(name, seed): out / "runs" / name / f"seed_{seed}" for name in algos for seed in range(args.seeds)}
@@ -235,7 +242,7 @@ def main(argv: Sequence[str] | None = None) -> str:
         args.env,
         load_runs(out, list(algos), range(args.seeds)),
         args.bootstrap_reps,
-        args.reference,
+        reference,
         args.report_steps,
     )
     print(text)
