@@ -289,6 +289,9 @@ class TDMPCPolicy(BasePolicy):
         self.set_training_mode(False)  # no dropout while acting
         n_envs, action_dim = obs.shape[0], self.action_space.shape[0]
         obs = obs.float()
+        if n_envs == 0:  # no rows, no decision: empty fields (as SB3's SAC returns an empty batch), nothing drawn
+            empty = obs.new_zeros(0, action_dim)
+            return Act(empty, empty.clone(), empty.clone(), obs.new_zeros(0, self.horizon, action_dim))
         if not (self.use_planner if use_planner is None else use_planner):
             out = self.world_model.policy(self.world_model.encode(obs))
             action = out.mean_action if deterministic else out.action
