@@ -56,3 +56,66 @@ def test_predict_on_no_rows_returns_empty_actions_and_warm_starts_as_sac_does(de
     assert [tuple(field.shape) for field in decision] == [(0, 1), (0, 1), (0, 1), (0, 3, 1)]
 
 
+# -------------------------------------------------------------------- 4: checkpoints hold every transition
+TINY_CONFIG = """
+Pendulum-v1:
+  policy: TDMPCPolicy
+  n_timesteps: 300
+  learning_starts: 100
+  pretrain_steps: 10
+  batch_size: 16
+  buffer_size: 2000
+  num_samples: 16
+  num_elites: 4
+  num_pi_trajs: 2
+  iterations: 2
+  policy_kwargs: "dict(latent_dim=16, mlp_dim=32, enc_dim=32, num_q=2, compile=False)"
+"""
+
+
+def test_a_checkpoint_holds_every_transition_of_its_steps_and_a_resume_loses_none(tmp_path, monkeypatch):
+    pytest.importorskip("rl_zoo3")
+    from sb3_tdmpc_pc2.experiments.run import RunSpec, run
+
+    config = tmp_path / "tdmpcpc2.yml"
+    config.write_text(TINY_CONFIG)
+    run_dir = tmp_path / "run"
+    spec = RunSpec("tdmpcpc2", "tdmpcpc2", "Pendulum-v1", 0, 300, str(run_dir), str(config), {}, 1000, 1, 150)
+
+    def checkpoint() -> tuple[int, int, int]:
+        """The checkpoint's step, its replay buffer's rows and its model's update count."""
+        folder = run_dir / "checkpoint"
+        names = json.loads((folder / "checkpoint.json").read_text())
+        with open(folder / names["replay_buffer"], "rb") as file:
+            buffer = pickle.load(file)
+        model = TDMPCPC2.load(folder / names["model"])
+        assert not buffer.full and model.num_timesteps == names["timesteps"]
+        return names["timesteps"], buffer.pos, model._n_updates
+
+    class Crash(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == 160:
+                raise RuntimeError("crash at step 160")
+            return True
+
+    learn = TDMPCPC2.learn
+
+    def learn_until_the_crash(self, total_timesteps, callback=None, **kwargs):
+        return learn(self, total_timesteps, [callback, Crash()], **kwargs)
+
+    monkeypatch.setattr(TDMPCPC2, "learn", learn_until_the_crash)
+    with pytest.raises(RuntimeError, match="crash at step 160"):
+        run(spec)
+    monkeypatch.undo()
+    # The checkpoint of step 150: its 150 transitions, the burst (10 updates, at step 101) and one update per step
+    # from 102 to 150 (49). Before, written before SB3 stored step 150's transition and ran its update: 149 and 58.
+    assert checkpoint() == (150, 150, 10 + 49)
+    run(spec)  # resumes from step 150
+    assert json.loads((run_dir / "run.json").read_text())["done"]
+    # as a run that never stopped: every transition and every update (before: 298 rows, the last one written at 300
+    # again before its step's transition)
+    assert checkpoint() == (300, 300, 10 + 199)
+    unbroken = TDMPCPC2("Pendulum-v1", seed=0, **{**TINY, "learning_starts": 100, "pretrain_steps": 10}).learn(300)
+    assert (unbroken.replay_buffer.pos, unbroken._n_updates) == (300, 10 + 199)
+
+

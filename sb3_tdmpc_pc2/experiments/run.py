@@ -181,7 +181,13 @@ def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> Non
     save_info(start)
 
     class RunCallback(BaseCallback):
-        """Evaluate on the ``eval_freq`` grid up to ``timesteps`` and checkpoint every ``save_freq`` steps."""
+        """Evaluate on the ``eval_freq`` grid up to ``timesteps`` and checkpoint every ``save_freq`` steps.
+
+        A checkpoint is written when the step that crossed a multiple of ``save_freq`` is complete: at the start of
+        the next rollout (or after ``learn``), once SB3 has stored that step's transition and run its updates. Written
+        in ``_on_step``, it came before the step's transition reached the replay buffer: each checkpoint was one
+        transition short, and each resume lost one.
+        """
 
         def _init_callback(self) -> None:
             self.value_bias = None
@@ -193,6 +199,7 @@ def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> Non
             self.last = self.model.num_timesteps
             self.last_eval = int(rows[-1].split(",")[0]) if rows else -1
             self.last_checkpoint = start if checkpoint is not None else -1
+            self.checkpoint_due = False
 
         def _crossed(self, freq: int, until: int | None = None) -> bool:
             """Whether a multiple of ``freq`` (at most ``until``) lies in (the previous step, this step]."""
@@ -203,11 +210,16 @@ def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> Non
             if self._crossed(spec.eval_freq, until=spec.timesteps):
                 self.evaluate()
             if self._crossed(spec.save_freq):
-                self.checkpoint()
+                self.checkpoint_due = True  # written once this step is complete (_on_rollout_start, finish)
             if spec.fault_at is not None and start == 0 and self.num_timesteps >= spec.fault_at:
                 os.kill(os.getpid(), signal.SIGKILL)  # a crash without any clean-up
             self.last = self.num_timesteps
             return True
+
+        def _on_rollout_start(self) -> None:
+            if self.checkpoint_due:
+                self.num_timesteps = self.model.num_timesteps
+                self.checkpoint()
 
         def finish(self) -> None:
             """After learning: evaluate and checkpoint the last step (unless done there), link the final model."""
@@ -258,7 +270,7 @@ def run(spec: RunSpec, pack: Lockstep | None = None, seed_index: int = 0) -> Non
                 write_atomically(ckpt_dir / normalize_name, lambda file: pickle.dump(vec_normalize, file))
             write_atomically(ckpt_dir / "checkpoint.json", lambda f: f.write(json.dumps(names).encode()))
             save_info(steps)
-            self.last_checkpoint = steps
+            self.last_checkpoint, self.checkpoint_due = steps, False
             for old in ckpt_dir.iterdir():  # keep only the checkpoint just written
                 if old.name not in {"checkpoint.json", *map(str, names.values())}:
                     old.unlink()
