@@ -119,3 +119,37 @@ def test_a_checkpoint_holds_every_transition_of_its_steps_and_a_resume_loses_non
     assert (unbroken.replay_buffer.pos, unbroken._n_updates) == (300, 10 + 199)
 
 
+# -------------------------------------------------------------------- 8: no lerp_ fallback under vmap
+def test_running_scale_update_batches_under_vmap_and_equals_the_in_place_lerp():
+    scale = RunningScale(tau=0.01)
+    th.manual_seed(0)
+    values = th.rand(64) * 10
+    batches = th.randn(64, 32, 2) * th.logspace(-1, 2, 64).reshape(64, 1, 1)
+    stacked = values.clone()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        vmap(lambda value, x: _update(scale, value, x))(stacked, batches)
+    assert not [w for w in caught if "performance drop" in str(w.message)]
+    for seed in range(64):  # each seed's value as the in-place lerp_ of before gives it, to the bit
+        low, high = quantiles(batches[seed].reshape(32, -1), th.tensor([0.05, 0.95])).mean(-1)
+        before = values[seed].clone().lerp_(th.clamp(high - low, min=1.0), 0.01)
+        eager = RunningScale(tau=0.01)
+        eager.value.fill_(values[seed])
+        eager.update(batches[seed])
+        assert th.equal(eager.value, before), seed
+        assert th.equal(stacked[seed], before), seed
+
+
+def _update(scale: RunningScale, value: th.Tensor, x: th.Tensor) -> th.Tensor:
+    class Call(th.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.scale = scale
+
+        def forward(self, batch: th.Tensor) -> th.Tensor:
+            self.scale.update(batch)
+            return self.scale.value
+
+    return functional_call(Call(), {"scale.value": value}, (x,))
+
+
