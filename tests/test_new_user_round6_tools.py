@@ -187,4 +187,122 @@ def test_reference_results_reference_resolves_to_the_installed_copy(tmp_path: Pa
         compare(["--env", "cartpole-swingup", "--algos", "nonexistent", "--timesteps", "100", *reference_flag])
     (elsewhere / "results" / "reference" / "tdmpc2").mkdir(parents=True)  # a folder there is used as given
     (elsewhere / "results" / "reference" / "tdmpc2" / "task-a.csv").write_text("step,reward,seed\n100,20.0,0\n")
-    assert "| tdmpc2 (published, 1 runs) | 0.020 |" in _aggregate(elsewhere, "--reference", "results/reference")
+    assert "| tdmpc2 (published, 1 run) | 0.020 |" in _aggregate(elsewhere, "--reference", "results/reference")
+
+
+# ------------------------------------------------------------------ 9: wording
+def test_the_grid_line_counts_one_pack_as_a_pack(tmp_path: Path, monkeypatch, capsys) -> None:
+    from sb3_tdmpc_pc2.experiments import backends
+
+    monkeypatch.setattr(backends, "_run_grid", lambda *args: None)
+    runs = [str(tmp_path / "runs" / "tdmpcpc2" / f"seed_{seed}") for seed in range(3)]
+    backends.run_grid([runs[:2]], backend="local")
+    assert "compare: 2 runs, 2 of them in 1 pack on a local process pool;" in capsys.readouterr().out
+    backends.run_grid([runs[:2], runs[2]], backend="local")
+    assert "compare: 3 runs, 2 of them in 1 pack on" in capsys.readouterr().out
+    backends.run_grid([runs[:2], runs[1:]], backend="local")
+    assert "compare: 4 runs, 4 of them in 2 packs on" in capsys.readouterr().out
+    backends.run_grid([runs[0]], backend="local")
+    assert "compare: 1 run on a local process pool;" in capsys.readouterr().out
+
+
+def _specs(tmp_path: Path, seeds: int) -> list:
+    from sb3_tdmpc_pc2.experiments.run import RunSpec
+
+    settings = dict(timesteps=300, config="c.yml", hyperparams={}, eval_freq=100, eval_episodes=1, save_freq=100)
+    return [
+        RunSpec("tdmpcpc2", "tdmpcpc2", "Pendulum-v1", seed, run_dir=str(tmp_path / f"seed_{seed}"), **settings)
+        for seed in range(seeds)
+    ]
+
+
+@pytest.mark.parametrize(
+    "seeds, pack, said",
+    [
+        (2, 3, "compare: --pack 3: tdmpcpc2 has 2 runs to run, so one pack of 2"),
+        (5, 3, "compare: --pack 3: tdmpcpc2 has 5 runs to run, so packs of 3 + 2"),
+        (4, 3, "compare: --pack 3: tdmpcpc2 has 4 runs to run, so packs of 3 + 1 (the last run alone)"),
+        (1, 2, "compare: --pack 2: tdmpcpc2 has 1 run to run, so it runs alone"),
+        (4, 2, None),  # every pack full: nothing to say
+    ],
+)
+def test_packs_smaller_than_pack_are_said(tmp_path: Path, capsys, seeds: int, pack: int, said: str | None) -> None:
+    from sb3_tdmpc_pc2.experiments.compare import pack_runs
+
+    specs = _specs(tmp_path, seeds)
+    jobs = pack_runs(specs, [spec.run_dir for spec in specs], pack)
+    assert sum(1 if isinstance(job, str) else len(job) for job in jobs) == seeds
+    out = capsys.readouterr().out
+    assert (said in out.splitlines()) if said is not None else out == ""
+
+
+def test_the_iqm_note_says_what_the_iqm_is_for_the_seeds_present(tmp_path: Path) -> None:
+    import numpy as np
+    from rliable import metrics
+
+    from sb3_tdmpc_pc2.experiments.aggregate import iqm_note
+
+    for seeds in range(1, 10):
+        returns = np.arange(seeds, dtype=float) ** 2
+        note, iqm = iqm_note(seeds), float(metrics.aggregate_iqm(returns))
+        assert note.startswith(f"with {seeds} seed{'s' if seeds > 1 else ''} the IQM is ")
+        if note.endswith("is the mean") or note.endswith("is its return"):
+            assert iqm == pytest.approx(returns.mean())
+        else:
+            kept = int(note.split("the middle ")[1].split()[0])
+            trim = (seeds - kept) // 2
+            assert kept < seeds and iqm == pytest.approx(returns[trim : seeds - trim].mean())
+    _published(tmp_path, TABLE)  # 2 seeds
+    report = _aggregate(tmp_path)
+    assert "(IQM over seeds; with 2 seeds the IQM is the mean)" in report and "3 seeds" not in report
+    assert "2 seeds per task" in report
+
+
+@pytest.mark.parametrize("tool", ["compare", "aggregate", "fidelity"])
+def test_a_tools_help_names_the_command_that_was_run(tool: str, monkeypatch, capsys) -> None:
+    import importlib
+
+    module = importlib.import_module(f"sb3_tdmpc_pc2.experiments.{tool}")
+    for argv0, name in (
+        (f"/venv/bin/tdmpcpc2-{tool}", f"tdmpcpc2-{tool}"),
+        (module.__file__, f"python -m sb3_tdmpc_pc2.experiments.{tool}"),  # what python -m sets
+    ):
+        monkeypatch.setattr("sys.argv", [argv0, "--help"])
+        with pytest.raises(SystemExit):
+            module.parse_args(["--help"])
+        assert capsys.readouterr().out.startswith(f"usage: {name} ")
+
+
+def test_the_grid_repeats_the_compile_and_burst_lines_of_each_process(tmp_path: Path) -> None:
+    """``compare --pack`` said nothing for minutes while its process compiled and ran the burst: the lines ``learn``
+    prints are repeated from the pack's log (once, though every seed prints them) and a run's own."""
+    from sb3_tdmpc_pc2.experiments.backends import job_label, job_log
+    from sb3_tdmpc_pc2.experiments.progress import ProgressReporter
+
+    runs = [str(tmp_path / "runs" / "tdmpcpc2" / f"seed_{seed}") for seed in range(3)]
+    for run in runs:
+        Path(run).mkdir(parents=True)
+    pack, alone = job_log(runs[:2]), job_log(runs[2])
+    assert pack == tmp_path / "runs" / "tdmpcpc2" / "pack_seed_0-1.log" and alone == Path(runs[2]) / "stdout.log"
+    pack.write_text("Compiled the planner in 9.0 s.\n")  # an earlier attempt's: not repeated
+    lines: list[str] = []
+    logs = {job_log(job): job_label(job) for job in (runs[:2], runs[2])}
+    reporter = ProgressReporter(runs, write=lines.append, logs=logs)
+    with pack.open("a") as log:
+        log.write("Using cpu device\nCompiling the update (torch.compile): this call takes up to a few minutes\n")
+        log.write("Pretraining burst: 1000 updates on the seed data before collection continues.\n" * 2)
+        log.write("| train/ | q_loss | 1.0 |\nPretraining burst: 500/1000 updates, 3.1 updates/s, about 2m41s left\n")
+        log.write("Pretraining burst: 500/1000 updates, 3.0 updates/s, about 2m47s left\nCompiled the upd")
+    alone.write_text("Pretraining burst: 10/10 updates, 26.4 updates/s, done in 0m00s\n")
+    reporter.poll()
+    with pack.open("a") as log:
+        log.write("ate in 95.2 s.\n")
+    reporter.poll()
+    packed = "compare: tdmpcpc2 pack of seed_0, seed_1: "
+    assert lines == [
+        packed + "Compiling the update (torch.compile): this call takes up to a few minutes",
+        packed + "Pretraining burst: 1000 updates on the seed data before collection continues.",
+        packed + "Pretraining burst: 500/1000 updates, 3.1 updates/s, about 2m41s left",
+        "compare: tdmpcpc2 seed_2: Pretraining burst: 10/10 updates, 26.4 updates/s, done in 0m00s",
+        packed + "Compiled the update in 95.2 s.",
+    ]

@@ -41,6 +41,7 @@ from sb3_tdmpc_pc2.experiments.evaluations import (
     load_reference,
     load_runs,
     positive_int,
+    program_name,
     read_evaluations,
 )
 from sb3_tdmpc_pc2.experiments.statistics import bootstrap
@@ -137,7 +138,23 @@ def missing_reason(
 
 
 def _tasks(count: int) -> str:
-    return f"{count} task" + ("" if count == 1 else "s")
+    return _counted(count, "task")
+
+
+def _counted(count: int, noun: str) -> str:
+    """``"1 task"``, ``"2 tasks"``."""
+    return f"{count} {noun}" + ("" if count == 1 else "s")
+
+
+def iqm_note(seeds: int) -> str:
+    """What the IQM over ``seeds`` returns is: rliable's IQM trims ``seeds // 4`` returns at each end, so up to 3
+    seeds it is their mean."""
+    if seeds == 1:
+        return "with 1 seed the IQM is its return"
+    kept = seeds - 2 * (seeds // 4)
+    if kept == seeds:
+        return f"with {seeds} seeds the IQM is the mean"
+    return f"with {seeds} seeds the IQM is the mean of the middle {kept} returns"
 
 
 def load_scores(path: Path, tasks: Sequence[str], algos: Sequence[str], step: int, scale: float) -> list[TaskScores]:
@@ -289,6 +306,7 @@ def report(
             "them first, or pass a --step the runs have reached."
         )
     scores = {algo: np.stack([task.at(algo, step) for task in tasks], axis=1) / scale for algo in algos}
+    seeds = scores[algos[0]].shape[0]
     estimates = aggregate_estimates(scores, reps, seed)
     reference_means = {task.name: published_at(reference, published, task.name, step) for task in tasks}
     dims = dims or {}
@@ -311,7 +329,7 @@ def report(
             "on disk, so the figure has no IQM-over-steps panel)."
         )
     lines += [
-        f"Returns / {scale:g}; {scores[algos[0]].shape[0]} seeds per task; IQM and mean over all runs of all tasks, "
+        f"Returns / {scale:g}; {_counted(seeds, 'seed')} per task; IQM and mean over all runs of all tasks, "
         f"95 % stratified-bootstrap CIs ({reps} replicates, seed {seed}, rliable).",
         "",
         "| algo | IQM | mean |" + (" IQM ÷ published mean |" if reference is not None else ""),
@@ -332,14 +350,15 @@ def report(
         )
     if published_mean is not None and len(complete) == len(names):
         pooled = np.concatenate([available[name] / scale for name in names])
-        lines.append(f"| {published} (published, {len(pooled)} runs) | {_iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
+        runs = _counted(len(pooled), "run")
+        lines.append(f"| {published} (published, {runs}) | {_iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
     if len(algos) >= 2:
         x, y = algos[0], algos[1]
         improvement = probability_of_improvement(scores[x], scores[y], reps, seed)
         lines += ["", f"P({x} > {y}), averaged over tasks: {interval(improvement)}."]
     lines += [
         "",
-        "Per task (IQM over seeds; with 3 seeds the IQM is the mean)"
+        f"Per task (IQM over seeds; {iqm_note(seeds)})"
         + (" and the ratio of each algorithm's IQM to the published mean:" if reference is not None else ":"),
         "",
         "| task | action dim | "
@@ -486,7 +505,7 @@ def _iqm(values: np.ndarray) -> float:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.experiments.aggregate",
+        prog=program_name("sb3_tdmpc_pc2.experiments.aggregate"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

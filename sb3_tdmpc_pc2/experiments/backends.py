@@ -65,14 +65,33 @@ def run_grid(
     )
     flat = [run_dir for job in run_dirs for run_dir in ([job] if isinstance(job, str) else job)]
     packs = [job for job in run_dirs if not isinstance(job, str)]
-    packed = f", {sum(map(len, packs))} of them in {len(packs)} packs" if packs else ""
+    packed = f", {sum(map(len, packs))} of them in {len(packs)} pack{'' if len(packs) == 1 else 's'}" if packs else ""
     print(
-        f"compare: {len(flat)} run{'s' if len(flat) > 1 else ''}{packed} on {where}; a line per evaluation "
+        f"compare: {len(flat)} run{'' if len(flat) == 1 else 's'}{packed} on {where}; a line per evaluation "
         "below, each run's training log in runs/NAME/seed_S/stdout.log",
         flush=True,
     )
-    with ProgressReporter(flat):
+    logs = {job_log(job): job_label(job) for job in run_dirs}
+    with ProgressReporter(flat, logs=logs):
         _run_grid(run_dirs, backend, address, num_cpus, max_retries, threads)
+
+
+def job_log(job: str | Sequence[str]) -> Path:
+    """Where a job's process writes its output: a run's ``stdout.log``, or a pack's ``pack_seed_A-B.log`` beside
+    its runs (each packed seed's training log is its own ``stdout.log``)."""
+    dirs = [job] if isinstance(job, str) else list(job)
+    if len(dirs) == 1:
+        return Path(dirs[0]) / "stdout.log"
+    seeds = [Path(path).name.removeprefix("seed_") for path in dirs]
+    return Path(dirs[0]).parent / f"pack_seed_{'-'.join(seeds)}.log"
+
+
+def job_label(job: str | Sequence[str]) -> str:
+    """A job in the grid's lines: ``tdmpcpc2 seed_0`` (as the run's own lines), ``tdmpcpc2 pack of seed_0, seed_1``."""
+    dirs = [Path(job)] if isinstance(job, str) else [Path(path) for path in job]
+    if len(dirs) == 1:
+        return f"{dirs[0].parent.name} {dirs[0].name}"
+    return f"{dirs[0].parent.name} pack of {', '.join(path.name for path in dirs)}"
 
 
 class Interrupted(RuntimeError):
@@ -195,10 +214,7 @@ def _execute(job: str | Sequence[str], workers: _Workers | None = None) -> str:
         NODE_VARIABLE: _node_name(),
     }
     command = [sys.executable, "-m", "sb3_tdmpc_pc2.experiments.compare", "--worker", *dirs]
-    names = [Path(path).name.removeprefix("seed_") for path in dirs]
-    log_path = (
-        Path(run_dir) / "stdout.log" if len(dirs) == 1 else Path(run_dir).parent / f"pack_seed_{'-'.join(names)}.log"
-    )
+    log_path = job_log(job)
     with open(log_path, "a") as log:
         if workers is None:
             code = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=env).returncode

@@ -56,14 +56,14 @@ from sb3_tdmpc_pc2.config_files import resolve_config_path
 from sb3_tdmpc_pc2.evaluation import PROTOCOLS
 from sb3_tdmpc_pc2.experiments.backends import INTERRUPTED, default_threads, run_grid
 from sb3_tdmpc_pc2.experiments.configs import _entry, check_env, resolve_algos
-from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int
+from sb3_tdmpc_pc2.experiments.evaluations import check_reference, load_runs, positive_int, program_name
 from sb3_tdmpc_pc2.experiments.report import report
 from sb3_tdmpc_pc2.experiments.run import RunSpec, plan_run, prepare_run, run, run_pack, why_not_packed
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.experiments.compare",
+        prog=program_name("sb3_tdmpc_pc2.experiments.compare"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -166,8 +166,19 @@ def pack_runs(specs: Sequence[RunSpec], to_run: Sequence[str], pack: int) -> lis
         if spec.seed == 0:
             print(f"compare: --pack {pack}: the runs of {spec.name} run unpacked: {reason}", flush=True)
         jobs.append(spec.run_dir)
-    for run_dirs in by_name.values():
-        jobs.extend(run_dirs[start : start + pack] for start in range(0, len(run_dirs), pack))
+    for name, run_dirs in by_name.items():
+        packs = [run_dirs[start : start + pack] for start in range(0, len(run_dirs), pack)]
+        if len(packs[-1]) < pack:  # fewer runs than --pack asks for (--seeds 2 --pack 3, or a resume): say so
+            sizes = " + ".join(str(len(runs)) for runs in packs)
+            if len(run_dirs) == 1:
+                shape = "it runs alone"
+            elif len(packs) == 1:
+                shape = f"one pack of {sizes}"
+            else:
+                shape = f"packs of {sizes}" + (" (the last run alone)" if len(packs[-1]) == 1 else "")
+            runs = f"{len(run_dirs)} run{'' if len(run_dirs) == 1 else 's'}"
+            print(f"compare: --pack {pack}: {name} has {runs} to run, so {shape}", flush=True)
+        jobs.extend(packs)
     return [job[0] if isinstance(job, list) and len(job) == 1 else job for job in jobs]
 
 

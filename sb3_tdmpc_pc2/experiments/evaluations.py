@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -145,6 +146,13 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
     return value
+
+
+def program_name(module: str) -> str:
+    """A tool's name in its help and errors: the console script that was run (``tdmpcpc2-compare``), or
+    ``python -m MODULE`` when it runs as a module (where argparse would say ``compare.py``)."""
+    invoked = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
+    return invoked if invoked and not invoked.endswith(".py") and invoked != "-c" else f"python -m {module}"
 
 
 def _check_seeds(seeds: Sequence[int]) -> None:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from sb3_tdmpc_pc2.atomic import write_atomically
-from sb3_tdmpc_pc2.experiments.evaluations import read_table
+from sb3_tdmpc_pc2.experiments.evaluations import program_name, read_table
 from sb3_tdmpc_pc2.experiments.statistics import interval_estimates
 
 #: our algorithm -> the reference's label of the same algorithm (:data:`reference_loop.ALGO_LABELS`)
@@ -281,7 +281,7 @@ def publish(
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.experiments.fidelity",
+        prog=program_name("sb3_tdmpc_pc2.experiments.fidelity"),
         description="Our training loop's runs against the reference's (compare's and reference_loop's "
         "evaluations.csv): one table, the curves side by side, and per algorithm whether they agree.",
     )

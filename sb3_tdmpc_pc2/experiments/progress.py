@@ -1,18 +1,57 @@
-"""Progress of ``compare``'s grid: a line per run when an attempt starts, at each evaluation and at its end.
+"""Progress of ``compare``'s grid: a line per run when an attempt starts, at each evaluation and at its end, and
+the lines of the long phases before the first evaluation (compiling, the pretraining burst) from each process's log.
 
-Read from the run folders' files (``progress.json``, ``evaluations.csv``, ``run.json``), so it reports runs on
-any backend, a Ray cluster's nodes included.
+Read from the run folders' files (``progress.json``, ``evaluations.csv``, ``run.json``, the logs), so it reports
+runs on any backend, a Ray cluster's nodes included.
 """
 
 from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from sb3_tdmpc_pc2.experiments.run import PROGRESS_FILE
+
+#: The lines of a run's process that the grid's output repeats, as ``learn`` prints them (at ``verbose=1``): the
+#: first calls of a compiled model compile it for minutes (:mod:`sb3_tdmpc_pc2.compile`), and the pretraining burst
+#: runs many minutes without an evaluation (:class:`sb3_tdmpc_pc2.progress.BurstProgress`).
+RELAYED_PREFIXES = ("Compiling ", "Compiled ", "Pretraining burst:")
+
+
+class LogRelay:
+    """The new lines of one process's log (a run's ``stdout.log``, a pack's ``pack_seed_A-B.log``) that start with
+    :data:`RELAYED_PREFIXES`, labelled ``compare: LABEL:``; each once: a pack's seeds print the same burst lines
+    (up to their rates, after the first comma), one is enough.
+
+    Lines already in the log when it is created (an earlier attempt's) are not repeated, nor a last line still
+    being written.
+    """
+
+    def __init__(self, path: Path, label: str) -> None:
+        self.path, self.label = path, label
+        self.offset = path.stat().st_size if path.exists() else 0
+        self.seen: set[str] = set()
+
+    def poll(self) -> list[str]:
+        """The lines to print since the last poll."""
+        try:
+            with self.path.open("rb") as log:
+                log.seek(self.offset)
+                data = log.read()
+        except OSError:  # not created yet
+            return []
+        complete = data[: data.rfind(b"\n") + 1]
+        self.offset += len(complete)
+        lines = []
+        for line in complete.decode(errors="replace").splitlines():
+            said = line.split(",")[0]  # "Pretraining burst: 500/1000 updates", without the seed's own rate
+            if line.startswith(RELAYED_PREFIXES) and said not in self.seen:
+                self.seen.add(said)
+                lines.append(f"compare: {self.label}: {line}")
+        return lines
 
 
 class ProgressReporter:
@@ -26,11 +65,20 @@ class ProgressReporter:
     :param run_dirs: the run folders (``.../runs/NAME/seed_S``)
     :param interval: seconds between polls
     :param write: where the lines go
+    :param logs: ``{log file: label}`` of the processes whose compile and pretraining-burst lines are repeated
+        (:class:`LogRelay`)
     """
 
-    def __init__(self, run_dirs: Sequence[str], interval: float = 1.0, write: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        run_dirs: Sequence[str],
+        interval: float = 1.0,
+        write: Callable[[str], None] | None = None,
+        logs: Mapping[Path, str] | None = None,
+    ):
         self.run_dirs, self.interval = [Path(run_dir) for run_dir in run_dirs], interval
         self.write = write or (lambda line: print(line, flush=True))
+        self.relays = [LogRelay(Path(path), label) for path, label in (logs or {}).items()]
         self.seen = {run_dir: self._earlier(run_dir) for run_dir in self.run_dirs}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="compare-progress", daemon=True)
@@ -60,12 +108,15 @@ class ProgressReporter:
             self.poll()
 
     def poll(self) -> None:
-        """Print what happened in every run since the last poll."""
+        """Print what happened in every run since the last poll (an attempt's start before its log's lines)."""
         for run_dir in self.run_dirs:
             try:
                 self._poll_run(run_dir)
             except (OSError, ValueError, KeyError, IndexError):  # a file being replaced, or not written yet
                 continue
+        for relay in self.relays:
+            for line in relay.poll():
+                self.write(line)
 
     def _poll_run(self, run_dir: Path) -> None:
         seen, label = self.seen[run_dir], f"{run_dir.parent.name} {run_dir.name}"
