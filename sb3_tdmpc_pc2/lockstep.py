@@ -15,6 +15,10 @@ order of turns is fixed, so a packed run repeats exactly.
 Packing needs the seeds' calls to line up: the same number of plans and updates in the same order, which models
 of one configuration trained for the same steps from the same step make. A seed that asks for an update while
 another asks for a plan stops the pack with a :class:`LockstepError`.
+
+When :meth:`Lockstep.run` returns (or raises), the pack ends: each model gets tensors of its own again (copies of its
+slices of the stacks, :meth:`SeedPack.release <sb3_tdmpc_pc2.packing.SeedPack.release>`) and leaves the pack, so it
+goes on alone (``model.learn(n, reset_num_timesteps=False)``).
 """
 
 from __future__ import annotations
@@ -118,9 +122,22 @@ class Lockstep:
             for thread in threads:
                 thread.join()
             raise
+        finally:
+            if not any(thread.is_alive() for thread in threads):
+                self._end()
         if self._error is not None:
             raise self._error
         return results
+
+    def _end(self) -> None:
+        """End the pack (its threads have stopped): each model gets tensors of its own and leaves the pack."""
+        if self.pack is not None:
+            self.pack.release()
+            self.pack = None
+        for model in self.models:
+            member = getattr(model, "_pack_member", None)
+            if isinstance(member, _Member) and member.lockstep is self:
+                model._pack_member = None
 
     def _thread(self, seed: int, job: Callable[[], Any], results: list[Any]) -> None:
         try:

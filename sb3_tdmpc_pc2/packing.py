@@ -9,7 +9,7 @@ same functions a single model runs (:func:`~sb3_tdmpc_pc2.policy.planned_action`
 :mod:`sb3_tdmpc_pc2.losses`), each model's own tensors swapped in by ``torch.func.functional_call``. Gradients
 are taken of the sum of the ``P`` losses (each seed's parameters get their own seed's gradient), clipped per
 seed, and Adam, elementwise, runs on the stacks: the arithmetic of ``P`` separate updates, in ``P`` times fewer
-(and larger) kernel calls.
+(and larger) kernel calls. :meth:`SeedPack.release` ends the pack: each model gets tensors of its own again.
 
 Random draws inside the packed plan and update come from one generator for the pack, each seed its own draws
 (``randomness="different"``); ``randomness="same"`` gives every seed the draws a single model would make from
@@ -163,6 +163,7 @@ class SeedPack:
             raise PackingError("These models cannot be packed: " + "; ".join(reasons) + ".")
         self.models = list(models)
         self.randomness = randomness
+        self._released = False
         self.template = models[0]
         self._call = _Call(self.template.policy)
         # The policy's parameters and persistent buffers, stacked; the models' own tensors become views of them.
@@ -208,6 +209,28 @@ class SeedPack:
     def size(self) -> int:
         return len(self.models)
 
+    def release(self) -> None:
+        """End the pack: each model's tensors (policy parameters and buffers, both optimisers' state) become copies
+        of their slices, its own storage again, so that it trains, saves and copies alone as an unpacked model does.
+        The pack plans and updates no more."""
+        for model in self.models:
+            for _, tensor in _named_tensors(model.policy):
+                tensor.data = tensor.data.clone()
+            for optimizer in (model.policy.model_optimizer, model.policy.pi_optimizer):
+                for state in optimizer.state.values():
+                    for value in state.values():
+                        if isinstance(value, th.Tensor):
+                            value.data = value.data.clone()
+        self.state, self.model_groups, self.pi_groups, self._target, self._online_q = {}, [], [], [], []
+        self._released = True
+
+    def _check_not_released(self) -> None:
+        if self._released:
+            raise PackingError(
+                "This pack was released (SeedPack.release, or the end of Lockstep.run): its models train alone now. "
+                "Build a new SeedPack of them to pack them again."
+            )
+
     # ------------------------------------------------------------------ plan
     def plan(self, obs: th.Tensor, warm_start: th.Tensor, keep: th.Tensor | None) -> Act:
         """:func:`~sb3_tdmpc_pc2.policy.planned_action` of every seed at once.
@@ -217,6 +240,7 @@ class SeedPack:
         :param keep: (P, n_envs, 1, 1), 0 where an episode starts, or ``None``
         :return: an :class:`~sb3_tdmpc_pc2.policy.Act` of tensors with a leading seed dimension
         """
+        self._check_not_released()
         for model in self.models:
             model.policy.set_training_mode(False)
         return Act(*self._plan(self.state, obs, warm_start, keep))
@@ -236,6 +260,7 @@ class SeedPack:
     # ------------------------------------------------------------------ update
     def update(self, data: Sequence[TrajectorySamples]) -> list[dict[str, th.Tensor]]:
         """One update of every seed, each on its own batch; the statistics of each (as a single model's)."""
+        self._check_not_released()
         template = self.template
         for model in self.models:
             model.policy.set_training_mode(True)

@@ -119,6 +119,57 @@ def test_a_checkpoint_holds_every_transition_of_its_steps_and_a_resume_loses_non
     assert (unbroken.replay_buffer.pos, unbroken._n_updates) == (300, 10 + 199)
 
 
+# -------------------------------------------------------------------- 7: a model goes on alone after its pack
+def packed_learn(steps: int, size: int = 2, **overrides) -> list:
+    pack = Lockstep(size)
+
+    def job(seed: int):
+        def learn():
+            model = TDMPCPC2("Pendulum-v1", seed=seed, **{**TINY, **overrides})
+            pack.join(seed, model)
+            return model.learn(steps)
+
+        return learn
+
+    return pack.run([job(seed) for seed in range(size)])
+
+
+def test_a_model_goes_on_alone_once_its_pack_has_ended(tmp_path):
+    models = packed_learn(80)
+    first, second = models
+    assert first._pack_member is None and second._pack_member is None
+    for name, tensor in model_tensors(first).items():  # its own storage, not a view into the pack's stacks
+        assert tensor.untyped_storage().nbytes() == tensor.nbytes, name
+    second_before = {name: tensor.detach().clone() for name, tensor in model_tensors(second).items()}
+    first.save(tmp_path / "first.zip")
+    twin = TDMPCPC2.load(tmp_path / "first.zip", env="Pendulum-v1")  # the same state, in tensors of its own
+
+    np.random.seed(0)
+    batches = [first.replay_buffer.sample(16) for _ in range(3)]
+    for model in (first, twin):  # three updates of each on the same batches and draws: the same result
+        model.policy.set_training_mode(True)
+        queue = list(batches)
+        model.replay_buffer.sample = lambda batch_size, env=None, queue=queue: queue.pop(0)
+        th.manual_seed(3)
+        for _ in range(3):
+            model._update(16)
+    for name, tensor in model_tensors(twin).items():
+        assert th.equal(tensor, model_tensors(first)[name]), name
+    assert not th.equal(first.policy.world_model.pi[0].weight, second_before["world_model.pi.0.weight"])
+    del first.replay_buffer.sample
+
+    first.learn(30, reset_num_timesteps=False)  # before: LockstepError, the model still routed to the ended pack
+    assert first.num_timesteps == 110
+    for name, tensor in model_tensors(second).items():  # the other seed is untouched by the first's updates
+        assert th.equal(tensor, second_before[name]), name
+    pack = SeedPack([twin])  # a pack of its own, ended: the model's tensors its own again, the pack refuses to run
+    pack.release()
+    for name, tensor in model_tensors(twin).items():
+        assert tensor.untyped_storage().nbytes() == tensor.nbytes, name
+    with pytest.raises(PackingError, match="released"):
+        pack.update([batches[0]])
+
+
 # -------------------------------------------------------------------- 8: no lerp_ fallback under vmap
 def test_running_scale_update_batches_under_vmap_and_equals_the_in_place_lerp():
     scale = RunningScale(tau=0.01)
