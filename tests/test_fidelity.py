@@ -54,6 +54,22 @@ def test_publish_writes_one_table_the_figure_and_the_verdicts(tmp_path):
     assert "| 25000 | `tdmpcpc2` | 3 | 100.0, 120.0, 140.0 | 120.0 [" in page
 
 
+def test_a_variant_arm_is_compared_with_the_reference_of_its_algorithm(tmp_path):
+    paths = [
+        _table(tmp_path, "ours", "tdmpc2", [400.0, 420.0, 440.0]),
+        _table(tmp_path, "variant", "tdmpc2_qdrop_always", [150.0, 160.0, 170.0]),
+        _table(tmp_path, "ref", "reference_tdmpc2", [140.0, 150.0, 200.0]),
+        _table(tmp_path, "other", "sac", [1.0, 2.0, 3.0]),  # no reference of its own: not compared
+    ]
+    page = fidelity.publish("quadruped-walk", paths, tmp_path / "out", [25000], reps=200)
+    assert "| TD-MPC2 | 25000 | **differ** | 3 against 3 seeds |" in page
+    assert "| TD-MPC2 (qdrop_always) | 25000 | agree | 3 against 3 seeds |" in page
+    assert "| 25000 | `tdmpc2_qdrop_always` | 3 | 150.0, 160.0, 170.0 | 160.0 [" in page
+    assert "`sac`" not in page.split("Planner evaluation protocol per arm")[1].split("\n", 1)[1]
+    pairs = fidelity.arm_pairs(pd.concat(pd.read_csv(path) for path in paths))
+    assert [pair[0] for pair in pairs] == ["tdmpcpc2", "tdmpc2", "tdmpc2_qdrop_always"]
+
+
 def test_a_run_given_twice_is_refused(tmp_path):
     path = _table(tmp_path, "ours", "tdmpcpc2", [100.0])
     with pytest.raises(ValueError, match="more than one input"):

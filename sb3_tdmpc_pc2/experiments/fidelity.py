@@ -4,7 +4,8 @@
 --out results/quadruped-walk/reference_loop --steps 25000 50000`` reads ``compare``'s and
 :mod:`~sb3_tdmpc_pc2.experiments.reference_loop`'s ``evaluations.csv`` files (any number; rows are told apart by
 their ``algo``, ``protocol`` and ``seed`` columns), pairs each of our algorithms with the reference's run of it
-(``tdmpcpc2`` with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``), and writes into ``--out``:
+(``tdmpcpc2`` with ``reference_tdmpcpc2``, ``tdmpc2`` with ``reference_tdmpc2``; a variant arm ``ALGO_NAME``, such as
+``tdmpc2_qdrop_always``, with the reference's ``ALGO``, after the two), and writes into ``--out``:
 
 * ``evaluations.csv``: every row of every input, one table (what the results rest on); where our arms are there
   under both evaluation protocols, ``--protocol`` says which of them the figure and the page compare;
@@ -38,6 +39,19 @@ PAIRS = {"tdmpcpc2": "reference_tdmpcpc2", "tdmpc2": "reference_tdmpc2"}
 TITLES = {"tdmpcpc2": "TD-M(PC)²", "tdmpc2": "TD-MPC2"}
 #: seeds per arm below which a verdict is marked provisional (the issue asks for 3 of each)
 MIN_SEEDS = 3
+
+
+def arm_pairs(table: Any) -> list[tuple[str, str, str]]:
+    """(our arm, the reference's arm, title) per comparison: both algorithms, then each variant arm of ``table``
+    (``ALGO_NAME``, paired with the reference's ``ALGO``) in name order."""
+    pairs = [(ours, reference, TITLES[ours]) for ours, reference in PAIRS.items()]
+    arms = {str(algo) for algo in table["algo"]} - set(PAIRS) - set(PAIRS.values())
+    for arm in sorted(arms):
+        bases = [algo for algo in PAIRS if arm.startswith(f"{algo}_")]
+        if bases and not arm.startswith("reference_"):
+            base = max(bases, key=len)
+            pairs.append((arm, PAIRS[base], f"{TITLES[base]} ({arm.removeprefix(base + '_')})"))
+    return pairs
 
 
 def load_tables(paths: Sequence[Path]) -> Any:
@@ -167,7 +181,7 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
     ]
     verdicts: list[str] = []
     for step in steps:
-        for ours_algo, reference_algo in PAIRS.items():
+        for ours_algo, reference_algo, title in arm_pairs(table):
             summaries = {algo: arm_summary(at_step(table, algo, step), reps) for algo in (ours_algo, reference_algo)}
             for algo, summary in summaries.items():
                 returns = ", ".join(f"{value:.1f}" for value in summary["returns"]) or "–"
@@ -183,7 +197,7 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
             if verdict is not None and min(counts) < MIN_SEEDS:
                 word += f" (provisional: fewer than {MIN_SEEDS} seeds)"
             seeds = f"{counts[0]} against {counts[1]} seeds"
-            verdicts.append(f"| {TITLES[ours_algo]} | {step} | {word} | {seeds} |")
+            verdicts.append(f"| {title} | {step} | {word} | {seeds} |")
     lines += [
         "",
         "Verdict (the two loops agree at a step when the 95 % CIs of their mean returns overlap, or our mean lies",
@@ -201,7 +215,7 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for step in steps:
-        for ours_algo, reference_algo in PAIRS.items():
+        for ours_algo, reference_algo, _ in arm_pairs(table):
             arms = (ours_algo, reference_algo)
             runs = {algo: over_the_run(table, algo, step) for algo in arms}
             summaries = {algo: arm_summary(runs[algo], reps) for algo in arms}
@@ -230,8 +244,9 @@ def plot(path: Path, env: str, table: Any) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(PAIRS), figsize=(11, 4), sharey=True)
-    for ax, (ours_algo, reference_algo) in zip(np.atleast_1d(axes), PAIRS.items(), strict=True):
+    pairs = arm_pairs(table)
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5.5 * len(pairs), 4), sharey=True)
+    for ax, (ours_algo, reference_algo, title) in zip(np.atleast_1d(axes), pairs, strict=True):
         for algo, label, color in ((ours_algo, "ours", "C0"), (reference_algo, "reference loop", "C3")):
             rows = table[table["algo"] == algo]
             if rows.empty:
@@ -241,7 +256,7 @@ def plot(path: Path, env: str, table: Any) -> None:
             curve = rows.groupby("timesteps")["mean_reward"].agg(["mean", "min", "max"])
             ax.plot(curve.index, curve["mean"], color=color, label=f"{label} ({rows['seed'].nunique()} seeds)")
             ax.fill_between(curve.index, curve["min"], curve["max"], color=color, alpha=0.12)
-        ax.set_title(f"{TITLES[ours_algo]} on {env}")
+        ax.set_title(f"{title} on {env}")
         ax.set_xlabel("environment steps")
         ax.legend()
     np.atleast_1d(axes)[0].set_ylabel("planner return")
