@@ -169,9 +169,9 @@ class RunningScale(nn.Module):
     @th.no_grad()
     def update(self, x: th.Tensor) -> None:
         low, high = quantiles(x.detach().reshape(x.shape[0], -1).float(), self._quantiles).mean(-1)
-        # lerp, then copy_: the in-place lerp_ has no vmap batching rule (a packed update looped over the seeds and
+        # lerp, then fill_: the in-place lerp_ has no vmap batching rule (a packed update looped over the seeds and
         # torch warned of it); the out-of-place lerp runs the same kernel, so the value is bit-identical
-        self.value.copy_(th.lerp(self.value, th.clamp(high - low, min=1.0), self.tau))
+        self.value.fill_(th.lerp(self.value, th.clamp(high - low, min=1.0), self.tau))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return x / self.value
