@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from copy import deepcopy
 from typing import Any, ClassVar, TypeVar, cast
@@ -35,6 +36,7 @@ from sb3_tdmpc_pc2.planner import PlannerConfig
 from sb3_tdmpc_pc2.policy import TDMPCPolicy, import_inductor_dependencies_quietly
 from sb3_tdmpc_pc2.presets import accepts_preset, torch_threads
 from sb3_tdmpc_pc2.progress import BurstProgress
+from sb3_tdmpc_pc2.random_streams import TorchStream, training_stream_seed
 from sb3_tdmpc_pc2.saving import SavingMixin
 from sb3_tdmpc_pc2.update import UpdateMixin
 
@@ -301,6 +303,21 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         self._pretrained = False
         self._reset_rollout_state()
 
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed the global generators as SB3 does (NumPy's, Python's, torch's, the action space's), and the
+        model's training stream, which its rollout plans and updates draw from (:mod:`sb3_tdmpc_pc2.random_streams`):
+        everything else it draws (evaluation noise, a callback's draws) comes from the global streams, in the same
+        order as for a seed of a pack, whose plans and updates draw from the pack's stream."""
+        super().set_random_seed(seed)
+        self._training_stream = TorchStream(training_stream_seed(seed), self.device)
+
+    def _training_draws(self) -> contextlib.AbstractContextManager[Any]:
+        """The block of a rollout plan or of updates draws from the training stream (a seed of a pack: the pack
+        routes its plans and updates to the pack's stream)."""
+        if self._pack_member is not None:
+            return contextlib.nullcontext()
+        return self._training_stream
+
     def _use_compiled(self, enabled: bool) -> None:
         if enabled:  # before torch.compile imports them with torch's DeprecationWarnings
             import_inductor_dependencies_quietly()
@@ -355,7 +372,8 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
             scaled = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
             mean, std = scaled, np.full_like(scaled, RANDOM_ACTION_STD)
         else:
-            scaled, mean, std = self._act(th.as_tensor(np.asarray(self._last_obs), device=self.device))
+            with self._training_draws():
+                scaled, mean, std = self._act(th.as_tensor(np.asarray(self._last_obs), device=self.device))
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
         self._last_plan_mean, self._last_plan_std = mean.astype(np.float32), std.astype(np.float32)
@@ -452,13 +470,14 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
                 progress_bar=getattr(self, "_show_progress_bar", False),
             )
         sums = self._train_sums
-        for done in range(1, gradient_steps + 1):
-            for key, value in self._update(batch_size).items():
-                value = value.detach().float()
-                sums[key] = sums[key].add_(value) if key in sums else value.clone()
-            self._train_count += 1
-            if progress is not None:
-                progress.update(done, sums, self._train_count)
+        with self._training_draws():
+            for done in range(1, gradient_steps + 1):
+                for key, value in self._update(batch_size).items():
+                    value = value.detach().float()
+                    sums[key] = sums[key].add_(value) if key in sums else value.clone()
+                self._train_count += 1
+                if progress is not None:
+                    progress.update(done, sums, self._train_count)
         if progress is not None:
             progress.close()
         self.policy.set_training_mode(False)
@@ -558,6 +577,7 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
             "_adam_groups",
             "_cache_marked",
             "_pack_member",
+            "_training_stream",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

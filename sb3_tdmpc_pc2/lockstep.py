@@ -7,10 +7,12 @@ arrives, the :class:`~sb3_tdmpc_pc2.packing.SeedPack` runs the round for all of 
 goes on with its share of the result. Everything between those points (env steps, the replay buffer, callbacks,
 evaluations, checkpoints) is each model's own code, run as it would run alone.
 
-Each seed keeps its own global random streams (NumPy's, Python's and torch's CPU generator are swapped in with its
-turn), so that what a model draws on its own (replay-buffer samples, the seed phase's actions, evaluation
-episodes) is what it would draw alone; the packed plan and update draw from a generator of the pack's own. The
-order of turns is fixed, so a packed run repeats exactly.
+Each seed keeps its own global random streams (NumPy's, Python's and torch's generators, the CPU's and the
+models' CUDA device's, are swapped in with its turn). A model alone plans and updates on a torch stream of its own
+(:mod:`sb3_tdmpc_pc2.random_streams`), a seed of a pack on the pack's: so everything else a seed draws (its
+replay-buffer samples, seed-phase actions, the paper protocol's evaluation noise, its callbacks' draws) is what it
+would draw alone, in the same order; only the plans' and updates' own draws differ (the pack's stream gives each
+seed other draws than its training stream alone would). The order of turns is fixed, so a packed run repeats exactly.
 
 Packing needs the seeds' calls to line up: the same number of plans and updates in the same order, which models
 of one configuration trained for the same steps from the same step make. A seed that asks for an update while
@@ -18,7 +20,7 @@ another asks for a plan stops the pack with a :class:`LockstepError`.
 
 When :meth:`Lockstep.run` returns (or raises), the pack ends: each model gets tensors of its own again (copies of its
 slices of the stacks, :meth:`SeedPack.release <sb3_tdmpc_pc2.packing.SeedPack.release>`) and leaves the pack, so it
-goes on alone (``model.learn(n, reset_num_timesteps=False)``).
+goes on alone (``model.learn(n, reset_num_timesteps=False)``), planning and updating on its own training stream.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import torch as th
 from sb3_tdmpc_pc2.buffer import TrajectorySamples
 from sb3_tdmpc_pc2.packing import SeedPack
 from sb3_tdmpc_pc2.policy import Act
+from sb3_tdmpc_pc2.random_streams import TorchStream, default_generators, training_stream_seed
 
 
 class LockstepError(RuntimeError):
@@ -44,14 +47,18 @@ class _Aborted(BaseException):
     """Raised in the other seeds' threads when one seed failed (not an ``Exception``: nothing should catch it)."""
 
 
-def _random_state() -> tuple[Any, Any, th.Tensor]:
-    return np.random.get_state(), random.getstate(), th.random.get_rng_state()
+RandomState = tuple[Any, Any, list[th.Tensor]]
 
 
-def _set_random_state(state: tuple[Any, Any, th.Tensor]) -> None:
+def _random_state(device: th.device) -> RandomState:
+    return np.random.get_state(), random.getstate(), [g.get_state() for g in default_generators(device)]
+
+
+def _set_random_state(state: RandomState, device: th.device) -> None:
     np.random.set_state(state[0])
     random.setstate(state[1])
-    th.random.set_rng_state(state[2])
+    for generator, torch_state in zip(default_generators(device), state[2], strict=True):
+        generator.set_state(torch_state)
 
 
 class Lockstep:
@@ -59,7 +66,8 @@ class Lockstep:
 
     :param size: the number of seeds, P
     :param compile: ``torch.compile`` the packed plan and update; ``None``: as the models run theirs
-    :param seed: seed of the pack's own generator (the packed plan's and update's draws)
+    :param seed: seed of the pack's own stream (the packed plan's and update's draws), derived as a model's
+        training stream is from its seed (:func:`~sb3_tdmpc_pc2.random_streams.training_stream_seed`)
     :param names: a name per seed (recorded by the runs of ``compare --pack``)
     """
 
@@ -81,9 +89,9 @@ class Lockstep:
         self._generation = [0] * size  #: rounds each seed has been served
         self._error: BaseException | None = None
         self._interrupt = False
-        generator = th.Generator().manual_seed(seed)
-        self._pack_rng = generator.get_state()
-        self._states: list[tuple[Any, Any, th.Tensor] | None] = [None] * size
+        self._stream_seed = training_stream_seed(seed)
+        self._stream: TorchStream | None = None  # on the models' device, made at the first packed round
+        self._states: list[RandomState | None] = [None] * size
 
     # ------------------------------------------------------------------ what the models call
     def join(self, seed: int, model: Any) -> None:
@@ -170,7 +178,7 @@ class Lockstep:
             self._check(seed)
             state = self._states[seed]
             if state is not None:
-                _set_random_state(state)
+                _set_random_state(state, self.models[seed].device)
 
     def _check(self, seed: int) -> None:
         if self._error is not None:
@@ -201,7 +209,8 @@ class Lockstep:
                 raise self._error
             self._round[1][seed] = payload
             served = self._generation[seed]
-            self._states[seed] = _random_state()
+            device = self.models[seed].device
+            self._states[seed] = _random_state(device)
             last = all(not active or index <= seed for index, active in enumerate(self._active))
             if last:
                 if any(active and self._round[1][i] is None for i, active in enumerate(self._active)):
@@ -219,25 +228,24 @@ class Lockstep:
                 self._check(seed)
                 self._condition.wait()
             self._check(seed)
-            _set_random_state(self._states[seed])  # type: ignore[arg-type]  # set above
+            _set_random_state(self._states[seed], device)  # type: ignore[arg-type]  # set above
             return self._results[seed]
 
     def _execute(self, kind: str, payloads: list[Any]) -> list[Any]:
-        """Run one packed round (with the lock held, by the last seed's thread) on the pack's own generator."""
+        """Run one packed round (with the lock held, by the last seed's thread) on the pack's own stream."""
         if any(not active for active in self._active):
             raise LockstepError("a seed of the pack ended before the others: the seeds' calls do not line up.")
         if self.pack is None:
             compile = self.compile if self.compile is not None else bool(getattr(self.models[0], "_compiled", False))
             self.pack = SeedPack(self.models, compile=compile)
-        th.random.set_rng_state(self._pack_rng)
-        try:
+        if self._stream is None:
+            self._stream = TorchStream(self._stream_seed, self.models[0].device)
+        with self._stream:
             if kind == "plan":
                 obs, warm, keep = (th.stack(parts) for parts in zip(*payloads, strict=True))
                 decision = self.pack.plan(obs, warm, keep)
                 return [Act(*(field[seed] for field in decision)) for seed in range(self.size)]
             return self.pack.update(payloads)
-        finally:
-            self._pack_rng = th.random.get_rng_state()
 
 
 class _Member:

@@ -204,3 +204,56 @@ def _update(scale: RunningScale, value: th.Tensor, x: th.Tensor) -> th.Tensor:
     return functional_call(Call(), {"scale.value": value}, (x,))
 
 
+# -------------------------------------------------------------------- a packed seed's own draws
+class RecordingBuffer(PlannerReplayBuffer):
+    """Records NumPy's global state at each batch it samples (the replay indices are drawn from it)."""
+
+    def sample(self, batch_size, env=None):
+        self.states = getattr(self, "states", [])
+        self.states.append(np.random.get_state()[1].copy())
+        return super().sample(batch_size, env)
+
+
+class RecordEvaluationNoise(BaseCallback):
+    """Every 10 steps, a paper-protocol decision (fresh MPPI noise from the global torch stream), recording the
+    global torch state it drew from and the noise a draw of it gives."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[tuple[int, th.Tensor, th.Tensor]] = []
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % 10 == 0:
+            state = th.random.get_rng_state()
+            with protocol(self.model, "paper"):
+                self.model.predict(np.zeros(3, np.float32), deterministic=True)
+            self.records.append((self.num_timesteps, state, th.randn(4)))
+        return True
+
+
+def test_a_packed_seed_draws_its_replay_indices_seed_actions_and_evaluation_noise_as_alone():
+    steps, learning_starts = 90, 50
+
+    def learn(seed: int, pack: Lockstep | None = None):
+        model = TDMPCPC2("Pendulum-v1", seed=seed, replay_buffer_class=RecordingBuffer, **TINY)
+        if pack is not None:
+            pack.join(seed, model)
+        callback = RecordEvaluationNoise()
+        model.learn(steps, callback=callback)
+        return model, callback.records
+
+    pack = Lockstep(2, seed=5)
+    packed = pack.run([lambda: learn(0, pack), lambda: learn(1, pack)])
+    for seed, (model, records) in enumerate(packed):
+        alone, alone_records = learn(seed)
+        seed_phase = slice(0, learning_starts)
+        np.testing.assert_array_equal(model.replay_buffer.actions[seed_phase], alone.replay_buffer.actions[seed_phase])
+        assert len(model.replay_buffer.states) == len(alone.replay_buffer.states) > 10
+        for mine, theirs in zip(model.replay_buffer.states, alone.replay_buffer.states, strict=True):
+            np.testing.assert_array_equal(mine, theirs)  # the replay indices: the same NumPy draws
+        assert [r[0] for r in records] == [r[0] for r in alone_records] == list(range(10, steps + 1, 10))
+        for (step, state, noise), (_, alone_state, alone_noise) in zip(records, alone_records, strict=True):
+            assert th.equal(state, alone_state), step  # the evaluation noise: the same torch draws
+            assert th.equal(noise, alone_noise), step
+        # the plans and updates drew from the pack's stream, not the model's training stream: other models
+        assert not th.equal(model.policy.world_model.pi[0].weight, alone.policy.world_model.pi[0].weight)

@@ -76,17 +76,21 @@ def test_packed_update_equals_separate_updates(algo):
 
 def test_packed_plan_equals_separate_plans():
     models = tiny_models(TDMPCPC2, 3)
+    for model in models:
+        # float64: in float32 the batched products' other summation order can flip a near-tie of two samples' values
+        # at the elite cut (the plan then differs by far more than the rounding), as for some models it does
+        model.policy.double()
     pack = SeedPack(models, randomness="same")
-    obs = th.randn(3, 2, 3)
-    warm = th.randn(3, 2, 3, 1).clamp(-1, 1)
-    keep = th.tensor([1.0, 0.0]).reshape(1, 2, 1, 1).expand(3, 2, 1, 1).contiguous()
+    obs = th.randn(3, 2, 3, dtype=th.float64)
+    warm = th.randn(3, 2, 3, 1, dtype=th.float64).clamp(-1, 1)
+    keep = th.tensor([1.0, 0.0], dtype=th.float64).reshape(1, 2, 1, 1).expand(3, 2, 1, 1).contiguous()
     th.manual_seed(7)
     packed = pack.plan(obs, warm, keep)
     for seed, model in enumerate(models):
         th.manual_seed(7)
         alone = planned_action(model.policy.world_model, obs[seed], warm[seed], keep[seed], model.planner_config)
         for field, value in zip(alone, packed, strict=True):
-            assert th.allclose(field, value[seed], atol=1e-6)
+            assert th.allclose(field, value[seed], atol=1e-12)
 
 
 def test_a_pack_of_one_equals_todays_path():
