@@ -35,3 +35,17 @@ def test_cpu_small_has_sac_and_ppo_for_every_env_of_tdmpcpc2(algo, tmp_path):
     )
     hyperparams, n_envs, normalize = _hyperparams(spec)  # what the run builds: rl-zoo3 reads the file
     assert hyperparams["policy"] == "MlpPolicy" and n_envs == 1 and (normalize is not None) == (algo == "ppo")
+
+
+def test_a_runs_model_is_verbose_unless_its_config_says_otherwise(tmp_path):
+    """A compare run prints learn's compile and burst lines (which the grid repeats): verbose 1 unless the config
+    sets it, as rl-zoo3's train does."""
+    from sb3_tdmpc_pc2.experiments.run import RunSpec, _hyperparams
+    from sb3_tdmpc_pc2.zoo import CONFIG_DIR
+
+    quiet = tmp_path / "quiet.yml"
+    quiet.write_text("cartpole-swingup:\n  policy: TDMPCPolicy\n  n_timesteps: 1000\n  verbose: 0\n")
+    for config, verbose in ((CONFIG_DIR / "cpu_small" / "tdmpcpc2.yml", 1), (quiet, 0)):
+        run_dir = tmp_path / f"run_{verbose}"
+        spec = RunSpec("tdmpcpc2", "tdmpcpc2", "cartpole-swingup", 0, 1000, str(run_dir), str(config), {}, 1, 1, 1)
+        assert _hyperparams(spec)[0]["verbose"] == verbose

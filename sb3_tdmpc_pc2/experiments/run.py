@@ -84,6 +84,7 @@ def _hyperparams(spec: RunSpec) -> tuple[dict[str, Any], int, dict[str, Any] | N
     manager = ExperimentManager(argparse.Namespace(), spec.algo, spec.env, str(zoo_dir), config=str(config))
     hyperparams, _ = manager.read_hyperparameters()
     hyperparams, *_ = manager._preprocess_hyperparams(hyperparams)
+    hyperparams.setdefault("verbose", 1)  # learn's compile and burst lines, which the grid repeats (rl-zoo3's default)
     normalize = dict(manager.normalize_kwargs) if manager.normalize else None
     return hyperparams, manager.n_envs, normalize
 
