@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from sb3_tdmpc_pc2.atomic import write_atomically
+from sb3_tdmpc_pc2.experiments.evaluations import program_name
 
 
 def _model_specs(items: Sequence[str]) -> list[dict[str, str]]:
@@ -136,7 +137,7 @@ def markdown(table: Any, reps: int = 2000, seed: int = 0) -> str:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_tdmpc_pc2.experiments.protocols",
+        prog=program_name("sb3_tdmpc_pc2.experiments.protocols"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
