@@ -65,6 +65,7 @@ def test_a_variant_arm_is_compared_with_the_reference_of_its_algorithm(tmp_path)
     assert "| TD-MPC2 | 25000 | **differ** | 3 against 3 seeds |" in page
     assert "| TD-MPC2 (qdrop_always) | 25000 | agree | 3 against 3 seeds |" in page
     assert "| 25000 | `tdmpc2_qdrop_always` | 3 | 150.0, 160.0, 170.0 | 160.0 [" in page
+    assert page.count("| 25000 | `reference_tdmpc2` |") == 2  # once at the step, once over the run
     assert "`sac`" not in page.split("Planner evaluation protocol per arm")[1].split("\n", 1)[1]
     pairs = fidelity.arm_pairs(pd.concat(pd.read_csv(path) for path in paths))
     assert [pair[0] for pair in pairs] == ["tdmpcpc2", "tdmpc2", "tdmpc2_qdrop_always"]

@@ -181,9 +181,13 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
     ]
     verdicts: list[str] = []
     for step in steps:
+        shown: set[str] = set()  # a reference arm that two pairs share is shown once per step
         for ours_algo, reference_algo, title in arm_pairs(table):
             summaries = {algo: arm_summary(at_step(table, algo, step), reps) for algo in (ours_algo, reference_algo)}
             for algo, summary in summaries.items():
+                if algo in shown:
+                    continue
+                shown.add(algo)
                 returns = ", ".join(f"{value:.1f}" for value in summary["returns"]) or "–"
                 pi = f"{summary['mean_reward_pi']:.1f}" if "mean_reward_pi" in summary else "–"
                 bias = f"{summary['value_bias_pct']:+.1f}" if "value_bias_pct" in summary else "–"
@@ -215,6 +219,7 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for step in steps:
+        shown = set()
         for ours_algo, reference_algo, _ in arm_pairs(table):
             arms = (ours_algo, reference_algo)
             runs = {algo: over_the_run(table, algo, step) for algo in arms}
@@ -225,6 +230,9 @@ def markdown(env: str, table: Any, steps: Sequence[int], reps: int) -> str:
                 for of in (summaries, pis)
             ]
             for algo, summary in summaries.items():
+                if algo in shown:
+                    continue
+                shown.add(algo)
                 returns = ", ".join(f"{value:.1f}" for value in summary["returns"]) or "–"
                 pi_returns = ", ".join(f"{value:.1f}" for value in pis[algo]["returns"]) or "–"
                 bias = f"{summary['value_bias_pct']:+.1f}" if "value_bias_pct" in summary else "–"
