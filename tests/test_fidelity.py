@@ -147,3 +147,10 @@ def test_our_arms_under_both_protocols_are_compared_one_protocol_at_a_time(tmp_p
     assert len(pd.read_csv(tmp_path / "out" / "evaluations.csv")) == 2 * 3 * 2 + 2  # every row of every input
     with pytest.raises(ValueError, match="no evaluations of tdmpcpc2 under protocol fixed"):
         fidelity.publish("quadruped-walk", paths[1:], tmp_path / "out", [25000], reps=100, protocol="fixed")
+    # an arm run under one protocol only is left out of the other's page, not a reason to refuse it
+    variant = pd.read_csv(_table(tmp_path, "v", "tdmpcpc2_s10", [1.0, 2.0, 3.0])).assign(protocol="paper")
+    (tmp_path / "variant.csv").write_text(variant.to_csv(index=False))
+    page = fidelity.publish(
+        "quadruped-walk", [*paths, tmp_path / "variant.csv"], tmp_path / "out", [25000], reps=100, protocol="fixed"
+    )
+    assert "| 25000 | `tdmpcpc2` | 3 | 100.0, 120.0, 140.0 |" in page and "`tdmpcpc2_s10` |" not in page

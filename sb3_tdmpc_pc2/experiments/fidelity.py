@@ -86,8 +86,10 @@ def load_tables(paths: Sequence[Path]) -> Any:
 def our_protocol(table: Any, protocol: str | None) -> Any:
     """The rows to compare: the reference's arms, and ours evaluated under ``protocol`` (all of ours when ``None``).
 
-    :raises ValueError: when one of our arms has rows of both protocols and ``protocol`` is not given, or has none
-        of ``protocol``
+    An arm of ours with no rows of ``protocol`` is left out (a variant run under the other protocol only).
+
+    :raises ValueError: when one of our arms has rows of both protocols and ``protocol`` is not given, or none of our
+        arms has rows of ``protocol``
     """
     ours = ~table["algo"].astype(str).str.startswith("reference_")
     if protocol is not None:
@@ -95,7 +97,7 @@ def our_protocol(table: Any, protocol: str | None) -> Any:
         absent = sorted(
             set(table[ours]["algo"]) - set(kept[~kept["algo"].astype(str).str.startswith("reference_")]["algo"])
         )
-        if absent:
+        if absent and len(absent) == len(set(table[ours]["algo"])):
             raise ValueError(f"no evaluations of {', '.join(absent)} under protocol {protocol}.")
         return kept.reset_index(drop=True)
     for algo, rows in table[ours].groupby("algo"):
