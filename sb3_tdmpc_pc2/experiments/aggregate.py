@@ -44,7 +44,7 @@ from sb3_tdmpc_pc2.experiments.evaluations import (
     program_name,
     read_evaluations,
 )
-from sb3_tdmpc_pc2.experiments.statistics import bootstrap
+from sb3_tdmpc_pc2.experiments.statistics import bootstrap, iqm, iqm_note
 
 
 @dataclass
@@ -74,7 +74,7 @@ class TaskScores:
     def bias_iqm(self, algo: str, step: int) -> float | None:
         """The IQM over seeds of π's value bias (%) at ``step``; ``None`` for an algorithm without it."""
         if algo in self.value_bias:
-            return _iqm(self.value_bias[algo][:, self._index(algo, step)])
+            return iqm(self.value_bias[algo][:, self._index(algo, step)])
         return self.value_bias_iqm.get(algo)
 
 
@@ -144,17 +144,6 @@ def _tasks(count: int) -> str:
 def _counted(count: int, noun: str) -> str:
     """``"1 task"``, ``"2 tasks"``."""
     return f"{count} {noun}" + ("" if count == 1 else "s")
-
-
-def iqm_note(seeds: int) -> str:
-    """What the IQM over ``seeds`` returns is: rliable's IQM trims ``seeds // 4`` returns at each end, so up to 3
-    seeds it is their mean."""
-    if seeds == 1:
-        return "with 1 seed the IQM is its return"
-    kept = seeds - 2 * (seeds // 4)
-    if kept == seeds:
-        return f"with {seeds} seeds the IQM is the mean"
-    return f"with {seeds} seeds the IQM is the mean of the middle {kept} returns"
 
 
 def load_scores(path: Path, tasks: Sequence[str], algos: Sequence[str], step: int, scale: float) -> list[TaskScores]:
@@ -351,7 +340,7 @@ def report(
     if published_mean is not None and len(complete) == len(names):
         pooled = np.concatenate([available[name] / scale for name in names])
         runs = _counted(len(pooled), "run")
-        lines.append(f"| {published} (published, {runs}) | {_iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
+        lines.append(f"| {published} (published, {runs}) | {iqm(pooled):.3f} | {published_mean:.3f} | 1 |")
     if len(algos) >= 2:
         x, y = algos[0], algos[1]
         improvement = probability_of_improvement(scores[x], scores[y], reps, seed)
@@ -379,13 +368,13 @@ def report(
         cells = []
         for algo in algos:
             returns = task.at(algo, step)
-            iqm = _iqm(returns)
+            task_iqm = iqm(returns)
             if ref is not None:
-                ratios[algo].append(iqm / ref.mean())
+                ratios[algo].append(task_iqm / ref.mean())
             bias = task.bias_iqm(algo, step)
             cells += [
-                f"{iqm:.1f}",
-                *([f"{iqm / ref.mean():.3f}" if ref is not None else "–"] if reference is not None else []),
+                f"{task_iqm:.1f}",
+                *([f"{task_iqm / ref.mean():.3f}" if ref is not None else "–"] if reference is not None else []),
                 f"{bias:+.1f}" if bias is not None else "–",
             ]
         dim = dims.get(task.name)
@@ -495,12 +484,6 @@ def _may_write(out: Path, texts: dict[str, str], force: bool, report_text: str) 
         "pass --force to overwrite them (to regenerate the committed results), or another --out.",
         report_text,
     )
-
-
-def _iqm(values: np.ndarray) -> float:
-    from rliable import metrics
-
-    return float(metrics.aggregate_iqm(np.asarray(values, dtype=float)))
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:

@@ -53,3 +53,21 @@ def interval_estimates(scores: np.ndarray, reps: int, seed: int = 0) -> Estimate
     points, cis = bootstrap({"run": scores[:, None, :]}, aggregate, reps, seed)
     point, ci = points["run"], cis["run"]
     return {"iqm": (point[:n_steps], ci[:, :n_steps]), "mean": (point[n_steps:], ci[:, n_steps:])}
+
+
+def iqm(values: np.ndarray) -> float:
+    """rliable's interquartile mean of ``values``."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.asarray(values, dtype=float)))
+
+
+def iqm_note(seeds: int) -> str:
+    """What the IQM over ``seeds`` returns is: rliable's IQM trims ``seeds // 4`` returns at each end, so up to 3
+    seeds it is their mean."""
+    if seeds == 1:
+        return "with 1 seed the IQM is its return"
+    kept = seeds - 2 * (seeds // 4)
+    if kept == seeds:
+        return f"with {seeds} seeds the IQM is the mean"
+    return f"with {seeds} seeds the IQM is the mean of the middle {kept} returns"
