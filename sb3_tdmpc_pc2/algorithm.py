@@ -304,16 +304,14 @@ class TDMPCPC2(SavingMixin, UpdateMixin, RolloutActingMixin, OffPolicyAlgorithm)
         self._reset_rollout_state()
 
     def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed the global generators as SB3 does (NumPy's, Python's, torch's, the action space's), and the
-        model's training stream, which its rollout plans and updates draw from (:mod:`sb3_tdmpc_pc2.random_streams`):
-        everything else it draws (evaluation noise, a callback's draws) comes from the global streams, in the same
-        order as for a seed of a pack, whose plans and updates draw from the pack's stream."""
+        """Seed the global generators as SB3 does, and the training stream that the rollout plans and updates draw
+        from (:mod:`sb3_tdmpc_pc2.random_streams`; a packed seed's draw from the pack's): everything else a model
+        draws comes from the global streams, in the same order packed or alone."""
         super().set_random_seed(seed)
         self._training_stream = TorchStream(training_stream_seed(seed), self.device)
 
     def _training_draws(self) -> contextlib.AbstractContextManager[Any]:
-        """The block of a rollout plan or of updates draws from the training stream (a seed of a pack: the pack
-        routes its plans and updates to the pack's stream)."""
+        """The training stream, for a rollout plan's or the updates' block (a packed seed: the pack's, set by it)."""
         if self._pack_member is not None:
             return contextlib.nullcontext()
         return self._training_stream
