@@ -48,7 +48,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -188,6 +190,10 @@ def main(argv: Sequence[str] | None = None) -> str:
     :raises ValueError: for a bad ``--algos`` or ``--reference``, or an ``--out`` holding runs with other settings
     """
     argv = list(sys.argv[1:] if argv is None else argv)
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C must stop the grid even when the parent ignored SIGINT (an ignored signal is inherited, and Python
+        # then installs no KeyboardInterrupt handler): e.g. a process whose earlier run recorded an interrupt.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if argv[:1] == ["--worker"]:
         try:
             specs = [RunSpec(**json.loads((Path(run_dir) / "spec.json").read_text())) for run_dir in argv[1:]]
